@@ -1,2 +1,25 @@
-"""Deep Abstract Q-Networks (DAQN) as TorchRL modular components."""
+"""Deep Abstract Q-Networks (DAQN) as TorchRL modular components.
+
+Importing the package registers the grid worlds with gymnasium:
+``gym.make("daqn/FourRooms-v0", **kwargs)`` and ``gym.make("daqn/ToyMR-v0", **kwargs)``, where
+kwargs are those of :class:`daqn.envs.gridworld.env.GridWorldEnv`.
+"""
+from pathlib import Path as _Path
+
 __version__ = "0.1.0"
+
+
+def _register_gridworlds() -> None:
+    import gymnasium as gym
+
+    maps = _Path(__file__).resolve().parent / "envs" / "maps"
+    specs = {
+        "daqn/FourRooms-v0": {"map_file": str(maps / "four_rooms.txt"), "sector_file": None},
+        "daqn/ToyMR-v0": {"map_file": str(maps / "toy_mr.txt"), "sector_file": str(maps / "toy_mr_abs.txt")},
+    }
+    for env_id, kwargs in specs.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="daqn.envs.gridworld.env:GridWorldEnv", kwargs=kwargs)
+
+
+_register_gridworlds()
