@@ -1,0 +1,184 @@
+"""The L0 update step: sample, Double DQN + MMC loss, clipped gradient step, hard target update.
+
+Schedule as in the DQN papers, all counted in environment frames: one gradient update every
+``update_every`` frames once the replay holds ``learning_starts`` transitions, and a target
+copy every ``target_update_every`` frames.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import torch
+from torchrl.objectives import HardUpdate, LossModule
+
+from daqn.agents.qnet import find_multihead_nets
+
+OPTIMIZER_DEFAULTS = {
+    # DQN (Mnih et al., 2015) RMSProp: squared-gradient decay 0.95, min squared gradient 0.01.
+    "rmsprop": (torch.optim.RMSprop, {"alpha": 0.95, "eps": 0.01, "centered": True, "momentum": 0.0}),
+    "adam": (torch.optim.Adam, {"eps": 1e-4}),
+}
+
+
+def make_optimizer(params: Iterable, name: str = "rmsprop", lr: float = 2.5e-4, **kw) -> torch.optim.Optimizer:
+    """Build the L0 optimizer; ``kw`` overrides the defaults in :data:`OPTIMIZER_DEFAULTS`.
+
+    Example:
+        >>> opt = make_optimizer(torch.nn.Linear(2, 2).parameters(), "adam", lr=1e-3)
+    """
+    key = str(name).lower()
+    if key not in OPTIMIZER_DEFAULTS:
+        raise ValueError(f"make_optimizer: unknown optimizer {name!r}; choose one of {sorted(OPTIMIZER_DEFAULTS)}")
+    if lr <= 0:
+        raise ValueError(f"make_optimizer: lr must be > 0, got {lr}")
+    cls, defaults = OPTIMIZER_DEFAULTS[key]
+    return cls(params, lr=lr, **{**defaults, **kw})
+
+
+class DQNLearner:
+    """Runs the L0 gradient updates as frames arrive.
+
+    Args:
+        loss_module: a loss with target parameters, e.g. :class:`daqn.agents.loss.DDQNMMCLoss`.
+        optimizer: optimizer over ``loss_module``'s parameters (see :func:`make_optimizer`).
+        batch_size: transitions per update.
+        update_every: frames per gradient update.
+        learning_starts: no update until the replay holds this many transitions.
+        target_update_every: frames between two hard target copies.
+        grad_clip: max global gradient norm (``None`` or 0 disables clipping).
+
+    Example:
+        >>> learner = DQNLearner(loss, make_optimizer(loss.parameters()))  # doctest: +SKIP
+        >>> stats = learner.step(replay, new_frames=4)  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        loss_module: LossModule,
+        optimizer: torch.optim.Optimizer,
+        batch_size: int = 32,
+        update_every: int = 4,
+        learning_starts: int = 5000,
+        target_update_every: int = 30000,
+        grad_clip: float | None = 10.0,
+    ):
+        for name, value in (("batch_size", batch_size), ("update_every", update_every),
+                            ("target_update_every", target_update_every)):
+            if int(value) < 1:
+                raise ValueError(f"DQNLearner: {name} must be >= 1, got {value}")
+        if learning_starts < 0:
+            raise ValueError(f"DQNLearner: learning_starts must be >= 0, got {learning_starts}")
+        self.loss_module = loss_module
+        self.optimizer = optimizer
+        self.batch_size = int(batch_size)
+        self.update_every = int(update_every)
+        self.learning_starts = int(learning_starts)
+        self.target_update_every = int(target_update_every)
+        self.grad_clip = grad_clip
+        self.target_updater = HardUpdate(loss_module, value_network_update_interval=1)
+        self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        self.frames = 0
+        self.num_updates = 0
+        self.num_target_updates = 0
+        self._pending_frames = 0
+        self._frames_since_target = 0
+
+    def step(self, replay, new_frames: int) -> dict | None:
+        """Account ``new_frames`` env frames and run the updates they are due.
+
+        Frames seen while the replay is below ``learning_starts`` earn no updates (no burst of
+        catch-up updates when learning starts). Updates run before the target check, and one
+        call copies the target at most once.
+
+        Args:
+            replay: anything with ``len()`` and ``sample(batch_size) -> TensorDict``.
+            new_frames: frames collected since the last call.
+
+        Returns:
+            ``{"loss", "q_mean", "grad_norm", "updates"}`` averaged over this call's updates, or
+            ``None`` when no update ran.
+
+        Raises:
+            FloatingPointError: the loss was NaN or infinite (parameters are left untouched).
+        """
+        if int(new_frames) != new_frames or new_frames < 0:
+            raise ValueError(f"DQNLearner.step: new_frames must be a non-negative int, got {new_frames}")
+        new_frames = int(new_frames)
+        self.frames += new_frames
+        self._frames_since_target += new_frames
+        stats = None
+        if len(replay) >= self.learning_starts:
+            self._pending_frames += new_frames
+            num = self._pending_frames // self.update_every
+            self._pending_frames -= num * self.update_every
+            if num:
+                stats = self._run_updates(replay, num)
+        if self._frames_since_target >= self.target_update_every:
+            self.target_updater.step()
+            self.num_target_updates += 1
+            self._frames_since_target %= self.target_update_every
+        return stats
+
+    def _run_updates(self, replay, num: int) -> dict:
+        totals = {"loss": 0.0, "q_mean": 0.0, "grad_norm": 0.0}
+        for _ in range(num):
+            batch = replay.sample(self.batch_size)
+            out = self.loss_module(batch)
+            loss = out["loss"]
+            if not torch.isfinite(loss):
+                raise FloatingPointError(
+                    f"DQNLearner: non-finite L0 loss ({loss.item()}) at update {self.num_updates}, "
+                    f"frame {self.frames}; keep the last good checkpoint"
+                )
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.grad_clip:
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(self._params, self.grad_clip))
+            else:
+                grad_norm = math.sqrt(sum(float(p.grad.pow(2).sum()) for p in self._params if p.grad is not None))
+            self.optimizer.step()
+            self.num_updates += 1
+            priority_key = getattr(self.loss_module.tensor_keys, "priority", None)
+            if hasattr(replay, "update_tensordict_priority") and priority_key in batch.keys(True):
+                replay.update_tensordict_priority(batch)
+            totals["loss"] += loss.item()
+            totals["q_mean"] += float(out.get("q_mean", torch.tensor(0.0)))
+            totals["grad_norm"] += grad_norm
+        stats = {k: v / num for k, v in totals.items()}
+        stats["updates"] = num
+        return stats
+
+    def state_dict(self) -> dict:
+        """Everything needed to resume: loss (online + target params), optimizer, counters."""
+        nets = find_multihead_nets(self.loss_module.value_network)
+        return {
+            "loss_module": self.loss_module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "target_updater": self.target_updater.state_dict(),
+            "num_heads": [net.num_heads for net in nets],
+            "frames": self.frames,
+            "num_updates": self.num_updates,
+            "num_target_updates": self.num_target_updates,
+            "pending_frames": self._pending_frames,
+            "frames_since_target": self._frames_since_target,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss_module.load_state_dict(state["loss_module"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.target_updater.load_state_dict(state["target_updater"])
+        nets = find_multihead_nets(self.loss_module.value_network)
+        if len(nets) != len(state["num_heads"]):
+            raise ValueError(
+                f"DQNLearner.load_state_dict: checkpoint has {len(state['num_heads'])} multi-head nets, "
+                f"this learner has {len(nets)}"
+            )
+        for net, n in zip(nets, state["num_heads"]):
+            net.ensure_heads(n)
+            net.num_heads = n
+        self.frames = state["frames"]
+        self.num_updates = state["num_updates"]
+        self.num_target_updates = state["num_target_updates"]
+        self._pending_frames = state["pending_frames"]
+        self._frames_since_target = state["frames_since_target"]

@@ -1,0 +1,197 @@
+"""Double DQN loss mixed with the Monte-Carlo return (MMC), per option head.
+
+The paper trains L0 with Double DQN (van Hasselt et al., 2016) plus the Mixed Monte-Carlo update
+of Ostrovski et al. (2017), which speeds up learning on sparse rewards:
+
+    y     = r + gamma * (1 - terminal) * Q_target(s', argmax_a Q_online(s', a))
+    y_mix = (1 - beta) * y + beta * R_MC
+
+Both Q evaluations of s' use the transition's own option head. By default the reward and
+terminal flag are the option signal (``("next", "option_reward")``, ``("next", "option_done")``);
+``set_keys(reward=("next", "reward"), terminated=("next", "terminated"))`` gives the plain
+Double DQN + MMC baseline on the env reward. Truncation never masks bootstrapping.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import distance_loss
+
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+
+class DDQNMMCLoss(LossModule):
+    """Double DQN + Mixed Monte-Carlo loss for a multi-head (option-conditioned) Q module.
+
+    Args:
+        value_network: TensorDictModule reading ``observation`` and ``option`` and writing
+            ``action_value`` ``[..., A]`` (see :func:`daqn.agents.qnet.make_q_module`).
+        gamma: discount factor.
+        beta: weight of the Monte-Carlo return in the mixed target (0 = pure Double DQN).
+        loss_function: ``"smooth_l1"`` (Huber), ``"l2"`` or ``"l1"``.
+        delay_value: keep a separate target copy of the parameters (update it with
+            ``torchrl.objectives.HardUpdate``).
+        double_dqn: pick the next action with the online net and evaluate it with the target net;
+            otherwise use the max of the target net.
+
+    The input tensordict needs ``observation``, ``option``, ``action`` (int64 index),
+    ``mc_return`` and the ``"next"`` entries (observation, reward, terminated); shapes
+    ``[B]`` or ``[B, 1]`` are both accepted for the scalars. The output holds ``loss`` (mean over
+    the batch) and ``q_mean``; ``td_error`` (``|Q(s,a) - y_mix|``, shape ``[B]``) is written into
+    the input tensordict for prioritized replay.
+
+    Example:
+        >>> from daqn.agents.qnet import GridMLP, make_q_module
+        >>> loss = DDQNMMCLoss(make_q_module(GridMLP((6, 5, 5)), 4), gamma=0.99, beta=0.1)
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys the loss reads (remap with ``set_keys``).
+
+        Attributes:
+            action_value: Q values written by the value network. Defaults to ``"action_value"``.
+            action: int64 action index. Defaults to ``"action"``.
+            option: int64 head index of the transition. Defaults to ``"option"``.
+            reward: reward of the transition. Defaults to ``("next", "option_reward")``.
+            terminated: terminal flag that masks bootstrapping. Defaults to ``("next", "option_done")``.
+            mc_return: discounted Monte-Carlo return from s. Defaults to ``"mc_return"``.
+            priority: where ``|td error|`` is written. Defaults to ``"td_error"``.
+        """
+
+        action_value: NestedKey = "action_value"
+        action: NestedKey = "action"
+        option: NestedKey = "option"
+        reward: NestedKey = ("next", "option_reward")
+        terminated: NestedKey = ("next", "option_done")
+        mc_return: NestedKey = "mc_return"
+        priority: NestedKey = "td_error"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss", "q_mean"]
+
+    value_network: TensorDictModule
+    value_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        value_network: TensorDictModule,
+        gamma: float = 0.99,
+        beta: float = 0.1,
+        loss_function: str = "smooth_l1",
+        delay_value: bool = True,
+        double_dqn: bool = True,
+    ):
+        super().__init__()
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"DDQNMMCLoss: gamma must lie in [0, 1], got {gamma}")
+        if not 0.0 <= beta <= 1.0:
+            raise ValueError(f"DDQNMMCLoss: beta must lie in [0, 1], got {beta}")
+        if loss_function not in LOSS_FUNCTIONS:
+            raise ValueError(f"DDQNMMCLoss: loss_function must be one of {LOSS_FUNCTIONS}, got {loss_function!r}")
+        if double_dqn and not delay_value:
+            raise ValueError("DDQNMMCLoss: double_dqn=True requires delay_value=True")
+        if not isinstance(value_network, TensorDictModule):
+            raise TypeError(
+                f"DDQNMMCLoss: value_network must be a TensorDictModule, got {type(value_network).__name__}"
+            )
+        self.gamma = float(gamma)
+        self.beta = float(beta)
+        self.loss_function = loss_function
+        self.delay_value = delay_value
+        self.double_dqn = double_dqn
+        self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
+        self._in_keys = None
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # No TorchRL value estimator: the target is computed in forward(); just refresh in_keys.
+        self._in_keys = None
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            keys = self.tensor_keys
+            net_keys = list(self.value_network.in_keys)
+            self._in_keys = list(
+                dict.fromkeys(
+                    [keys.action, keys.option, keys.reward, keys.terminated, keys.mc_return, *net_keys]
+                    + [("next", k) if isinstance(k, str) else ("next", *k) for k in net_keys if k != keys.option]
+                )
+            )
+        return self._in_keys
+
+    def _get(self, tensordict: TensorDictBase, key: NestedKey, batch_shape: torch.Size) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"DDQNMMCLoss: key {key!r} not found in the input tensordict (see set_keys)")
+        if value.shape == (*batch_shape, 1):
+            value = value.squeeze(-1)
+        if value.shape != batch_shape:
+            raise ValueError(
+                f"DDQNMMCLoss: {key!r} has shape {tuple(value.shape)}, expected {tuple(batch_shape)} "
+                f"or {tuple(batch_shape) + (1,)}"
+            )
+        return value
+
+    def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
+        with params.to_module(self.value_network, preserve_module_state=False):
+            self.value_network(tensordict)
+        return tensordict.get(self.tensor_keys.action_value)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        keys = self.tensor_keys
+        batch_shape = tensordict.batch_size
+        action = self._get(tensordict, keys.action, batch_shape)
+        if action.is_floating_point() or action.dtype == torch.bool:
+            raise TypeError(f"DDQNMMCLoss: action must be an int64 index, got {action.dtype}")
+        option = tensordict.get(keys.option, None)
+        if option is None:
+            raise KeyError(f"DDQNMMCLoss: key {keys.option!r} not found in the input tensordict")
+        reward = self._get(tensordict, keys.reward, batch_shape).float()
+        terminated = self._get(tensordict, keys.terminated, batch_shape).bool()
+        mc_return = self._get(tensordict, keys.mc_return, batch_shape).float()
+        next_td = tensordict.get("next", None)
+        if next_td is None:
+            raise KeyError("DDQNMMCLoss: the input tensordict has no 'next' entry")
+
+        current = tensordict.select(*self.value_network.in_keys, strict=False)
+        next_in = next_td.select(*self.value_network.in_keys, strict=False).clone(False)
+        next_in.set(keys.option, option)
+        batch_size = current.numel()
+        # One online pass over [s, s']: Q(s, .) for the loss and, detached, Q(s', .) for the
+        # Double DQN argmax (saves a parameter swap and a network call per update).
+        both = torch.cat([current.reshape(-1), next_in.reshape(-1)], 0)
+        online_q = self._q_values(both, self.value_network_params)
+        q_values = online_q[:batch_size].reshape(*batch_shape, -1)
+        next_online_q = online_q[batch_size:].detach().reshape(*batch_shape, -1)
+        num_actions = q_values.shape[-1]
+        if action.numel() and (int(action.min()) < 0 or int(action.max()) >= num_actions):
+            raise IndexError(
+                f"DDQNMMCLoss: action indices span [{int(action.min())}, {int(action.max())}] "
+                f"but the network has {num_actions} actions"
+            )
+        chosen_q = q_values.gather(-1, action.long().unsqueeze(-1)).squeeze(-1)
+
+        with torch.no_grad():
+            target_params = (
+                self.target_value_network_params if self.delay_value else self.value_network_params.detach()
+            )
+            next_target_q = self._q_values(next_in, target_params)
+            if self.double_dqn:
+                next_action = next_online_q.argmax(-1, keepdim=True)
+                next_value = next_target_q.gather(-1, next_action).squeeze(-1)
+            else:
+                next_value = next_target_q.max(-1).values
+            td_target = reward + self.gamma * (~terminated).float() * next_value
+            mixed_target = (1.0 - self.beta) * td_target + self.beta * mc_return
+            tensordict.set(keys.priority, (chosen_q - mixed_target).abs().detach())
+
+        loss = distance_loss(chosen_q, mixed_target, self.loss_function).mean()
+        return TensorDict({"loss": loss, "q_mean": chosen_q.detach().mean()}, batch_size=[])
