@@ -1,0 +1,115 @@
+"""daqn-plot: run discovery, run naming, seed alignment and the drawn figure."""
+import json
+
+import numpy as np
+import pytest
+from matplotlib.collections import PolyCollection
+
+from daqn.logging import RunLogger
+from daqn.plot import aggregate, find_metrics_files, main, plot_runs, read_run_identity
+
+COLUMNS = ("frames", "fps", "eval_reward", "rooms_discovered")
+
+
+def write_run(run_dir, agent, seed, env, eval_offset, frames_max=10_000, hydra=False):
+    """A real metrics.csv (via RunLogger): eval every 2nd row, eval_reward = frames/1000 + offset."""
+    with RunLogger(run_dir, columns=COLUMNS) as logger:
+        for i, frames in enumerate(range(1000, frames_max + 1, 1000)):
+            row = {"fps": 500.0, "rooms_discovered": min(i, 5) + seed}
+            if i % 2 == 1:
+                row["eval_reward"] = frames / 1000 + eval_offset
+            logger.log_scalars(frames, row)
+    if hydra == "agent.name":  # the agent config names itself
+        (run_dir / ".hydra").mkdir()
+        (run_dir / ".hydra" / "config.yaml").write_text(
+            f"seed: {seed}\nagent:\n  name: {agent}\nenv:\n  name: {env}\n")
+    elif hydra:  # only Hydra's record of the chosen agent group option
+        (run_dir / ".hydra").mkdir()
+        (run_dir / ".hydra" / "config.yaml").write_text(
+            f"seed: {seed}\nagent:\n  lr: 0.001\nenv:\n  name: {env}\n")
+        (run_dir / ".hydra" / "hydra.yaml").write_text(
+            f"hydra:\n  runtime:\n    choices:\n      agent: {agent}\n      env: {env}\n")
+    else:
+        (run_dir / "run_info.json").write_text(json.dumps({"agent": agent, "seed": seed, "env": env}))
+
+
+@pytest.fixture
+def multirun(tmp_path):
+    root = tmp_path / "multirun" / "2026-12-14" / "12-00-00"
+    jobs = [("daqn", 0, 0.0), ("daqn", 1, 2.0), ("ddqn", 0, -5.0), ("ddqn", 1, -5.0)]
+    for job, (agent, seed, offset) in enumerate(jobs):
+        write_run(root / str(job), agent, seed, "toy_mr", offset, hydra={2: "agent.name", 3: "choice"}.get(job, False))
+    return tmp_path / "multirun"
+
+
+def test_finds_every_metrics_csv_and_names_runs(multirun):
+    files = find_metrics_files([multirun])
+    assert len(files) == 4
+    identities = sorted(read_run_identity(f.parent) for f in files)
+    assert identities == [("daqn", 0, "toy_mr"), ("daqn", 1, "toy_mr"), ("ddqn", 0, "toy_mr"), ("ddqn", 1, "toy_mr")]
+
+
+def test_dir_name_is_the_fallback_identity(tmp_path):
+    write_run(tmp_path / "my_run", "x", 0, "e", 0.0)
+    (tmp_path / "my_run" / "run_info.json").unlink()
+    assert read_run_identity(tmp_path / "my_run") == ("my_run", None, None)
+
+
+def test_aggregate_aligns_seeds_on_a_common_grid():
+    x1, y1 = np.array([0.0, 10.0]), np.array([0.0, 10.0])
+    x2, y2 = np.array([0.0, 5.0, np.nan]), np.array([2.0, 7.0, 1.0])  # shorter seed, NaN row
+    grid, mean, low, high, std, count = aggregate([x1, x2], [y1, y2], grid_points=11, common_range=False)
+    assert np.allclose(grid, np.arange(11))
+    assert np.allclose(mean[:6], np.arange(6) + 1.0)  # both seeds: (x + x+2) / 2
+    assert np.allclose(mean[6:], np.arange(6, 11))  # only the long seed
+    assert np.allclose(low[:6], np.arange(6)) and np.allclose(high[:6], np.arange(6) + 2)
+    assert np.allclose(std[:6], 1.0)
+    assert count.tolist() == [2] * 6 + [1] * 5
+    grid, mean, *_, count = aggregate([x1, x2], [y1, y2], grid_points=6)  # default: range of all seeds
+    assert np.allclose(grid, np.arange(6)) and np.allclose(mean, np.arange(6) + 1.0)
+    assert count.tolist() == [2] * 6
+
+
+def test_plot_runs_draws_both_agents_with_mean_and_spread(multirun):
+    fig = plot_runs([multirun], spread="minmax", grid_points=50)
+    eval_ax, rooms_ax = fig.axes[:2]
+    assert "Evaluation reward" in eval_ax.get_title() and "Rooms discovered" in rooms_ax.get_title()
+    labels = {line.get_label(): line for line in eval_ax.get_lines()}
+    assert set(labels) == {"daqn (n=2)", "ddqn (n=2)"}
+    # eval rows are at 2000, 4000, ..., 10000; daqn mean = frames/1000 + 1 (offsets 0 and 2)
+    x, y = labels["daqn (n=2)"].get_data()
+    assert x[0] == 2000 and x[-1] == 10_000
+    assert np.allclose(y, x / 1000 + 1.0)
+    assert np.allclose(labels["ddqn (n=2)"].get_data()[1], x / 1000 - 5.0)
+    bands = [c for c in eval_ax.collections if isinstance(c, PolyCollection)]
+    assert len(bands) == 2
+    # the daqn band spans min..max = mean -+ 1
+    band_y = bands[0].get_paths()[0].vertices[:, 1]
+    assert np.isclose(band_y.max() - band_y.min(), (10 + 2) - 2)
+    assert {line.get_label() for line in rooms_ax.get_lines()} == {"daqn (n=2)", "ddqn (n=2)"}
+
+
+def test_cli_writes_a_png(multirun, tmp_path, capsys):
+    out = tmp_path / "figs" / "fig.png"
+    assert main([str(multirun), "--out", str(out), "--spread", "std"]) == 0
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    assert str(out) in capsys.readouterr().out
+
+
+def test_one_row_of_panels_per_env(multirun, tmp_path):
+    write_run(tmp_path / "four_rooms_run", "daqn", 0, "four_rooms", 0.0)
+    fig = plot_runs([multirun, tmp_path / "four_rooms_run"])
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == ["four_rooms: Evaluation reward", "four_rooms: Rooms discovered",
+                      "toy_mr: Evaluation reward", "toy_mr: Rooms discovered"]
+    assert [line.get_label() for line in fig.axes[0].get_lines()] == ["daqn"]
+
+
+def test_clear_error_when_no_metrics(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="empty"):
+        plot_runs([tmp_path / "empty"])
+    assert main([str(tmp_path / "empty"), "--out", str(tmp_path / "f.png")]) == 2
+    assert "no metrics.csv found" in capsys.readouterr().err
+    assert not (tmp_path / "f.png").exists()
