@@ -1,0 +1,423 @@
+"""OptionReplayBuffer: option-tagged replay with frames stored once and Monte-Carlo returns.
+
+Why (paper, "Low Level Learner"): every L0 option head is trained with Double DQN mixed with a
+Monte-Carlo return (Ostrovski et al. 2017) from one shared replay. So the buffer must (1) know
+each transition's option, (2) hold an option's transitions until the option ends so the return
+``R_t = r_t + gamma R_{t+1}`` (ending at the option's end) is known, and (3) fit ~1M Atari
+transitions: frames are kept once in a :class:`~daqn.agents.frame_storage.FrameRing` and stacks
+/ next observations are rebuilt at sample time.
+
+Transition metadata lives in a TorchRL :class:`~torchrl.data.TensorDictReplayBuffer`
+(``LazyTensorStorage`` or ``LazyMemmapStorage``, round-robin writer, uniform or
+:class:`~daqn.agents.samplers.OptionBalancedSampler`). Sampled transitions whose frames have been
+overwritten by the frame ring are rejected and redrawn, so a stale frame is never returned.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+
+from daqn.agents.frame_storage import FrameRing
+from daqn.agents.samplers import OptionBalancedSampler
+
+__all__ = ["OptionReplayBuffer", "discounted_returns"]
+
+NestedKey = str | tuple[str, ...]
+
+# Flags copied from ("next", name) into storage, stored as bool [1].
+_FLAGS = ("option_done", "option_truncated", "terminated", "truncated", "done")
+# Stored columns with a trailing [1] (TorchRL reward / done convention).
+_COLUMNS_1 = (*_FLAGS, "option_reward", "reward", "mc_return")
+_MAX_REDRAWS = 16
+
+
+def discounted_returns(rewards: Sequence[float], gamma: float) -> list[float]:
+    """``R_t = r_t + gamma * R_{t+1}`` with ``R`` = 0 after the last reward (float64 accumulation)."""
+    out = [0.0] * len(rewards)
+    acc = 0.0
+    for i in range(len(rewards) - 1, -1, -1):
+        acc = float(rewards[i]) + gamma * acc
+        out[i] = acc
+    return out
+
+
+class OptionReplayBuffer:
+    """Replay of option-tagged transitions; frames stored once, returns computed per option run.
+
+    Args:
+        capacity: number of transitions kept (ring buffer).
+        obs_shape: shape of ONE stored frame: ``(84, 84)`` for Atari, ``(6, H, W)`` for grid planes.
+            Incoming observations may be a single frame or a ``[frame_stack, *obs_shape]`` stack
+            whose last frame is the new one.
+        frame_stack: frames per sampled observation (1 returns the single frame, no stack dim).
+        gamma: discount of the Monte-Carlo return.
+        num_envs: number of interleaved env streams B in ``[B, T]`` batches.
+        storage: ``"memory"`` or ``"memmap"`` (files under ``scratch_dir``).
+        scratch_dir: folder for memmap files.
+        sampler: ``"uniform"`` (paper) or ``"option_balanced"``.
+        batch_size: default sample size.
+        device: device of sampled TensorDicts.
+        reward_key: reward summed into ``mc_return``.
+        done_key: terminal flag for L0 (also ends the return).
+        end_keys: flags that end an option run (the return sum stops there). An episode end
+            (``("next","done")``) always ends the run too.
+        seed: seed of the sampling generator.
+        frame_capacity: frame-ring slots; default ``capacity + capacity // 128 + num_envs * (frame_stack + 1)``
+            (room for the extra final frame of each episode).
+
+    Example:
+        >>> rb = OptionReplayBuffer(capacity=1000, obs_shape=(84, 84), frame_stack=4)
+        >>> rb.extend(batch)                # [T] or [B, T] TensorDict from the collector
+        >>> sample = rb.sample()            # [32]: observation u8[32, 4, 84, 84], mc_return, ...
+    """
+
+    def __init__(
+        self,
+        capacity: int = 1_000_000,
+        obs_shape: Sequence[int] = (84, 84),
+        frame_stack: int = 1,
+        gamma: float = 0.99,
+        num_envs: int = 1,
+        storage: str = "memory",
+        scratch_dir: str | Path | None = None,
+        sampler: str = "uniform",
+        batch_size: int = 32,
+        device: str | torch.device = "cpu",
+        reward_key: NestedKey = ("next", "option_reward"),
+        done_key: NestedKey = ("next", "option_done"),
+        end_keys: Sequence[NestedKey] = (
+            ("next", "option_done"),
+            ("next", "option_truncated"),
+            ("next", "done"),
+        ),
+        seed: int | None = None,
+        frame_capacity: int | None = None,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"OptionReplayBuffer: capacity must be >= 1, got {capacity}")
+        if frame_stack < 1:
+            raise ValueError(f"OptionReplayBuffer: frame_stack must be >= 1, got {frame_stack}")
+        if num_envs < 1:
+            raise ValueError(f"OptionReplayBuffer: num_envs must be >= 1, got {num_envs}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"OptionReplayBuffer: gamma must be in [0, 1], got {gamma}")
+        self.capacity = int(capacity)
+        self.obs_shape = tuple(int(d) for d in obs_shape)
+        self.frame_stack = int(frame_stack)
+        self.gamma = float(gamma)
+        self.num_envs = int(num_envs)
+        self.batch_size = int(batch_size)
+        self.device = torch.device(device)
+        self.reward_key = reward_key
+        self.done_key = done_key
+        self.end_keys = tuple(end_keys)
+        self.storage_kind = storage
+        if frame_capacity is None:
+            frame_capacity = capacity + capacity // 128 + num_envs * (frame_stack + 1)
+        scratch = Path(scratch_dir) if scratch_dir is not None else None
+        if storage == "memory":
+            transitions = LazyTensorStorage(self.capacity)
+        elif storage == "memmap":
+            if scratch is None:
+                raise ValueError("OptionReplayBuffer: storage='memmap' needs a scratch_dir")
+            transitions = LazyMemmapStorage(self.capacity, scratch_dir=str(scratch / "transitions"))
+        else:
+            raise ValueError(
+                f"OptionReplayBuffer: storage must be 'memory' or 'memmap', got {storage!r}"
+            )
+        if sampler == "uniform":
+            sampler_obj = RandomSampler()
+        elif sampler == "option_balanced":
+            sampler_obj = OptionBalancedSampler("option")
+        else:
+            raise ValueError(
+                f"OptionReplayBuffer: sampler must be 'uniform' or 'option_balanced', got {sampler!r}"
+            )
+        self.sampler_kind = sampler
+        self._generator = torch.Generator().manual_seed(seed) if seed is not None else None
+        self._rb = TensorDictReplayBuffer(
+            storage=transitions, sampler=sampler_obj, generator=self._generator,
+        )
+        self._frames = FrameRing(
+            frame_capacity, self.obs_shape, storage=storage,
+            scratch_dir=None if scratch is None else scratch / "frames",
+        )
+        # Serial of each stream's current observation frame; -1 = stream at an episode start.
+        self._last_serial = [-1] * self.num_envs
+        # Per stream: chunks of stored-dtype columns ([n] tensors) waiting for the option end.
+        self._pending: list[list[dict[str, torch.Tensor]]] = [[] for _ in range(self.num_envs)]
+
+    # ------------------------------------------------------------------ writing
+    def extend(self, batch: TensorDictBase) -> int:
+        """Add a ``[T]`` (one env) or ``[B, T]`` batch; returns the number of transitions committed."""
+        if batch.batch_dims == 1:
+            if self.num_envs != 1:
+                raise ValueError(
+                    f"OptionReplayBuffer.extend: got a [T] batch but num_envs={self.num_envs}; "
+                    "pass [B, T]"
+                )
+            batch = batch.unsqueeze(0)
+        if batch.batch_dims != 2 or batch.shape[0] != self.num_envs:
+            raise ValueError(
+                f"OptionReplayBuffer.extend: batch shape {tuple(batch.shape)} is not "
+                f"[num_envs={self.num_envs}, T]"
+            )
+        if batch.shape[1] == 0:
+            return 0
+        meta, ends, obs, nxt = self._read_columns(batch)
+        committed: list[dict[str, torch.Tensor]] = []
+        for env in range(self.num_envs):
+            obs_serial, next_serial = self._write_frames(env, obs[env], nxt[env], meta["done"][env])
+            row = {k: v[env] for k, v in meta.items()}
+            row["obs_serial"] = obs_serial
+            row["next_offset"] = (next_serial - obs_serial).to(torch.int32)
+            start = 0
+            for end in ends[env].nonzero().squeeze(-1).tolist():
+                committed.append(self._commit(env, {k: v[start : end + 1] for k, v in row.items()}))
+                start = end + 1
+            if start < ends.shape[1]:
+                # clone: collectors may reuse (overwrite) their output tensors in place
+                self._pending[env].append({k: v[start:].clone() for k, v in row.items()})
+        if not committed:
+            return 0
+        data = {k: torch.cat([c[k] for c in committed]) for k in committed[0]}
+        n = data["obs_serial"].shape[0]
+        self._rb.extend(TensorDict(
+            {k: (v.unsqueeze(-1) if k in _COLUMNS_1 else v) for k, v in data.items()}, [n]
+        ))
+        return n
+
+    def _new_frame(self, obs: torch.Tensor, where: str) -> torch.Tensor:
+        """Newest frame of each observation in ``obs`` [B, T, ...]."""
+        if obs.dtype != torch.uint8:
+            raise TypeError(f"OptionReplayBuffer.extend: {where} must be uint8, got {obs.dtype}")
+        tail = tuple(obs.shape[2:])
+        if tail == self.obs_shape:
+            return obs
+        if tail == (self.frame_stack, *self.obs_shape):
+            return obs[:, :, -1]  # env-side frame stack: only the last frame is new
+        raise ValueError(
+            f"OptionReplayBuffer.extend: {where} has per-step shape {tail}; expected one frame "
+            f"{self.obs_shape} or a stack {(self.frame_stack, *self.obs_shape)}"
+        )
+
+    def _column(self, td: TensorDictBase, key: NestedKey, default=None) -> torch.Tensor:
+        """One value per step of ``key`` as [B, T] (or ``default`` when absent)."""
+        value = td.get(key, None)
+        if value is None:
+            if default is None:
+                raise KeyError(f"OptionReplayBuffer.extend: batch lacks required key {key!r}")
+            return default
+        if value.numel() != td.numel():
+            raise ValueError(
+                f"OptionReplayBuffer.extend: {key!r} has shape {tuple(value.shape)}; expected one "
+                f"value per step ({list(td.shape)} or {list(td.shape) + [1]})"
+            )
+        return value.reshape(td.shape)
+
+    def _read_columns(self, td: TensorDictBase):
+        """Stored-dtype metadata [B, T], option-run ends [B, T], new obs / next frames."""
+        done = self._column(td, ("next", "done")).bool()
+        terminated = self._column(td, ("next", "terminated"), done).bool()
+        truncated = self._column(td, ("next", "truncated"), done & ~terminated).bool()
+        reward = self._column(td, ("next", "reward")).float()
+        flags = {
+            "done": done,
+            "terminated": terminated,
+            "truncated": truncated,
+            # Baseline without options: the episode is the one "option".
+            "option_done": self._column(td, ("next", "option_done"), terminated).bool(),
+            "option_truncated": self._column(td, ("next", "option_truncated"), truncated).bool(),
+        }
+        option_reward = self._column(td, ("next", "option_reward"), reward).float()
+        known = {("next", k): v for k, v in flags.items()}
+        known[("next", "reward")] = reward
+        known[("next", "option_reward")] = option_reward
+        ret_reward = known.get(self.reward_key)
+        if ret_reward is None:
+            ret_reward = self._column(td, self.reward_key).float()
+        ends = done.clone()
+        for key in (*self.end_keys, self.done_key):
+            ends |= known[key] if key in known else self._column(td, key).bool()
+
+        action = self._column(td, "action")
+        if action.is_floating_point() or (action < 0).any() or (action > 255).any():
+            raise ValueError(
+                "OptionReplayBuffer.extend: 'action' must be integer indices in [0, 255] "
+                f"(stored as uint8), got dtype {action.dtype}"
+            )
+        option = self._column(td, "option", torch.zeros(td.shape, dtype=torch.int64))
+        if (option < 0).any() or (option > torch.iinfo(torch.int16).max).any():
+            raise ValueError("OptionReplayBuffer.extend: 'option' must be in [0, 32767]")
+        option_eval = self._column(td, "option_eval", torch.zeros(td.shape, dtype=torch.bool))
+        meta = {
+            "action": action.to(torch.uint8),
+            "option": option.to(torch.int16),
+            "option_eval": option_eval.bool(),
+            "option_reward": option_reward,
+            "reward": reward,
+            "ret_reward": ret_reward.float(),
+            **flags,
+        }
+        obs = self._new_frame(td.get("observation"), "observation")
+        nxt = self._new_frame(td.get(("next", "observation")), "('next', 'observation')")
+        return meta, ends, obs, nxt
+
+    def _write_frames(self, env: int, obs: torch.Tensor, nxt: torch.Tensor, done: torch.Tensor):
+        """Write each new frame of one stream once; return (obs serial, next-obs serial) per step."""
+        T = done.shape[0]
+        last = self._last_serial[env]
+        is_start = torch.cat([torch.tensor([last < 0]), done[:-1]])
+        starts_cum = torch.cumsum(is_start.long(), 0)
+        next_local = torch.arange(T) + starts_cum
+        obs_local = next_local - 1
+        n = T + int(starts_cum[-1])
+        frames = torch.empty(n, *self.obs_shape, dtype=torch.uint8)
+        frames[next_local] = nxt
+        frames[obs_local[is_start]] = obs[is_start]
+        delta = torch.zeros(n, dtype=torch.int64)
+        delta[next_local] = 1
+        base = self._frames.written
+        if not bool(is_start[0]):
+            delta[next_local[0]] = base + int(next_local[0]) - last
+        self._frames.write(frames, delta)
+        obs_serial = base + obs_local
+        if not bool(is_start[0]):
+            obs_serial[0] = last
+        next_serial = base + next_local
+        self._last_serial[env] = -1 if bool(done[-1]) else int(next_serial[-1])
+        return obs_serial, next_serial
+
+    def _commit(self, env: int, last_chunk: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Close the option run of ``env``: compute mc_return over it and return its rows."""
+        chunks = [*self._pending[env], last_chunk]
+        self._pending[env] = []
+        run = {k: torch.cat([c[k] for c in chunks]) for k in last_chunk}
+        returns = discounted_returns(run.pop("ret_reward").tolist(), self.gamma)
+        run["mc_return"] = torch.tensor(returns, dtype=torch.float32)
+        return run
+
+    # ------------------------------------------------------------------ reading
+    def __len__(self) -> int:
+        """Committed transitions held (pending, unfinished option runs are not counted)."""
+        return len(self._rb)
+
+    @property
+    def num_pending(self) -> int:
+        """Transitions waiting for their option to end."""
+        return sum(chunk["action"].shape[0] for chunks in self._pending for chunk in chunks)
+
+    def sample(self, batch_size: int | None = None) -> TensorDict:
+        """Draw transitions (uniform or option-balanced), rebuilding stacks and next frames."""
+        bs = self.batch_size if batch_size is None else int(batch_size)
+        if len(self) == 0:
+            raise RuntimeError("OptionReplayBuffer.sample: no committed transitions yet")
+        meta = self._rb.sample(bs)
+        chains = self._chains(meta)
+        for _ in range(_MAX_REDRAWS):
+            bad = (~self._frames.valid(chains)).nonzero().squeeze(-1)
+            if bad.numel() == 0:
+                break
+            redraw = self._rb.sample(bad.numel())
+            meta[bad] = redraw
+            chains[bad] = self._chains(redraw)
+        else:  # rare (tiny frame ring): draw only among the transitions that are still intact
+            meta, chains = self._sample_intact(bs)
+        return self._assemble(meta, chains)
+
+    def _sample_intact(self, bs: int) -> tuple[TensorDictBase, torch.Tensor]:
+        stored = self._rb.storage[: len(self)]
+        chains = self._chains(stored)
+        intact = self._frames.valid(chains).nonzero().squeeze(-1)
+        if intact.numel() == 0:
+            raise RuntimeError(
+                "OptionReplayBuffer.sample: no stored transition has all its frames intact; "
+                f"frame_capacity={self._frames.capacity} is too small for capacity={self.capacity}"
+            )
+        pick = intact[torch.randint(intact.numel(), (bs,), generator=self._generator)]
+        meta = stored[pick]
+        meta["index"] = pick
+        return meta, chains[pick]
+
+    def _chains(self, meta: TensorDictBase) -> torch.Tensor:
+        next_serial = meta["obs_serial"] + meta["next_offset"].to(torch.int64)
+        return self._frames.stack_serials(next_serial, self.frame_stack)
+
+    def _assemble(self, meta: TensorDictBase, chains: torch.Tensor) -> TensorDict:
+        frames = self._frames.frames(chains)  # [N, frame_stack + 1, *obs_shape]
+        if self.frame_stack == 1:
+            obs, nxt = frames[:, 0], frames[:, 1]
+        else:
+            obs, nxt = frames[:, :-1], frames[:, 1:]
+        nxt_td = {k: meta[k].clone() for k in _FLAGS}
+        nxt_td.update(
+            observation=nxt, option_reward=meta["option_reward"].clone(),
+            reward=meta["reward"].clone(),
+        )
+        out = TensorDict(
+            {
+                "observation": obs,
+                "action": meta["action"].to(torch.int64),
+                "option": meta["option"].to(torch.int64),
+                "option_eval": meta["option_eval"].clone(),
+                "mc_return": meta["mc_return"].clone(),
+                "index": meta["index"].clone(),
+                "next": TensorDict(nxt_td, meta.batch_size),
+            },
+            meta.batch_size,
+        )
+        return out.to(self.device)
+
+    def options_present(self) -> torch.Tensor:
+        """Distinct option ids among committed transitions."""
+        n = len(self)
+        if n == 0:
+            return torch.zeros(0, dtype=torch.int64)
+        return torch.unique(torch.as_tensor(self._rb.storage._storage["option"][:n]).long())
+
+    def nbytes(self) -> int:
+        """Bytes of all storage tensors (frame ring + transition metadata)."""
+        total = self._frames.nbytes()
+        if len(self._rb) > 0:
+            total += sum(
+                t.numel() * t.element_size()
+                for t in self._rb.storage._storage.values(True, True)
+            )
+        return total
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "transitions": self._rb.state_dict(),
+            "frames": self._frames.state_dict(),
+            "last_serial": list(self._last_serial),
+            "pending": [[dict(chunk) for chunk in chunks] for chunks in self._pending],
+            "config": {
+                "capacity": self.capacity, "obs_shape": self.obs_shape,
+                "frame_stack": self.frame_stack, "num_envs": self.num_envs,
+                "frame_capacity": self._frames.capacity,
+            },
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        cfg = state["config"]
+        mine = {
+            "capacity": self.capacity, "obs_shape": self.obs_shape,
+            "frame_stack": self.frame_stack, "num_envs": self.num_envs,
+            "frame_capacity": self._frames.capacity,
+        }
+        for key, value in mine.items():
+            saved = tuple(cfg[key]) if isinstance(value, tuple) else cfg[key]
+            if saved != value:
+                raise ValueError(
+                    f"OptionReplayBuffer.load_state_dict: checkpoint {key}={cfg[key]} "
+                    f"does not match this buffer's {key}={value}"
+                )
+        self._rb.load_state_dict(state["transitions"])
+        self._frames.load_state_dict(state["frames"])
+        self._last_serial = list(state["last_serial"])
+        self._pending = [[dict(chunk) for chunk in chunks] for chunks in state["pending"]]
