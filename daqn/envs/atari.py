@@ -1,0 +1,235 @@
+"""Atari (Montezuma's Revenge, Venture) as TorchRL envs with the DQN preprocessing and RAM abstractions.
+
+The gymnasium level (:class:`AtariPreprocessing`) does what Mnih et al. (2015) do: frame
+skip 4 with the max over the last two raw frames, 84x84 grayscale (resized with PIL, no
+cv2), up to 30 no-op starts, no sticky actions by default. It also puts the true state
+into ``info``: ``ram`` (uint8[128]), ``ram_stable`` (the RAM at the last step where the
+game's projection says the agent is neither falling nor dying: projections read it so
+the abstract state freezes during falls and deaths), ``lives``, ``room`` (the game's own
+room id, for the rooms-visited metric) and ``life_lost`` (bool[1]). With
+``single_life=True`` the first life loss terminates the episode.
+
+The TorchRL level (:func:`make_atari_env`) wraps that in ``GymWrapper`` (categorical
+actions), stacks 4 frames with ``CatFrames`` and appends the abstraction transforms.
+"""
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+from PIL import Image
+
+__all__ = ["ATARI_GAMES", "AtariPreprocessing", "make_atari_gym_env", "make_atari_env", "projection_for"]
+
+#: game name -> (ALE id, RAM address of the room id)
+ATARI_GAMES = {
+    "montezuma": ("ALE/MontezumaRevenge-v5", 3),
+    "venture": ("ALE/Venture-v5", 90),
+}
+NOOP = 0
+
+
+def _check_game(game: str) -> str:
+    if game not in ATARI_GAMES:
+        raise ValueError(f"Unknown Atari game {game!r}; choose one of {sorted(ATARI_GAMES)}")
+    return game
+
+
+def projection_for(game: str):
+    """The paper's RAM projection F for ``game`` (a fresh object)."""
+    _check_game(game)
+    if game == "montezuma":
+        from daqn.abstraction.montezuma import MontezumaProjection
+        return MontezumaProjection()
+    from daqn.abstraction.venture import VentureProjection
+    return VentureProjection()
+
+
+class AtariPreprocessing(gym.Wrapper):
+    """DQN preprocessing over an ALE env made with ``frameskip=1`` and ``obs_type="grayscale"``.
+
+    Args:
+        env: the raw ALE gymnasium env (frame skip 1, grayscale observations).
+        frame_skip: raw frames per agent step; the observation is the max of the last two.
+        noop_max: reset plays ``U{1..noop_max}`` raw no-op frames (0 disables), drawn from
+            the env's seeded ``np_random`` so seeded resets are reproducible.
+        screen_size: side of the square output frame.
+        single_life: terminate at the first life loss.
+        room_address: RAM address of the game's room id (written to ``info["room"]``).
+        stable_fn: ``ram -> bool``; ``ram_stable`` is only refreshed when it is True.
+
+    Example:
+        >>> import ale_py; gym.register_envs(ale_py)
+        >>> env = AtariPreprocessing(gym.make("ALE/Venture-v5", frameskip=1, obs_type="grayscale",
+        ...                                   repeat_action_probability=0.0), room_address=90)
+        >>> obs, info = env.reset(seed=0)
+        >>> obs.shape, obs.dtype, info["room"]
+        ((84, 84), dtype('uint8'), 8)
+    """
+
+    def __init__(self, env: gym.Env, frame_skip: int = 4, noop_max: int = 30, screen_size: int = 84,
+                 single_life: bool = False, room_address: int = 3,
+                 stable_fn: Optional[Callable[[np.ndarray], bool]] = None):
+        super().__init__(env)
+        if int(frame_skip) < 1:
+            raise ValueError(f"AtariPreprocessing: frame_skip must be >= 1, got {frame_skip!r}")
+        if int(noop_max) < 0:
+            raise ValueError(f"AtariPreprocessing: noop_max must be >= 0, got {noop_max!r}")
+        if getattr(env.unwrapped, "_frameskip", 1) != 1 or env.observation_space.shape[-1:] == (3,):
+            raise ValueError("AtariPreprocessing: make the ALE env with frameskip=1 and obs_type='grayscale'")
+        self.frame_skip, self.noop_max, self.screen_size = int(frame_skip), int(noop_max), int(screen_size)
+        self.single_life, self.room_address, self.stable_fn = bool(single_life), int(room_address), stable_fn
+        self.ale = env.unwrapped.ale
+        self.observation_space = gym.spaces.Box(0, 255, (self.screen_size, self.screen_size), np.uint8)
+        self._action_set = env.unwrapped._action_set
+        height, width = env.observation_space.shape[:2]
+        self._screens = np.zeros((2, height, width), np.uint8)
+        self._lives = 0
+        self._ram_stable = np.zeros(128, np.uint8)
+
+    # ------------------------------------------------------------------ frames
+    def _frame(self, a: np.ndarray, b: Optional[np.ndarray]) -> np.ndarray:
+        frame = a if b is None else np.maximum(a, b)
+        img = Image.fromarray(frame).resize((self.screen_size, self.screen_size), Image.BILINEAR)
+        return np.array(img, dtype=np.uint8)
+
+    def _info(self, info: dict, life_lost: bool) -> dict:
+        ram = self.ale.getRAM().copy()
+        if self.stable_fn is None or self.stable_fn(ram):
+            self._ram_stable = ram
+        info = dict(info)
+        info.update(ram=ram, ram_stable=self._ram_stable.copy(), lives=np.int64(self._lives),
+                    room=np.int64(ram[self.room_address]), life_lost=np.array([life_lost]))
+        return info
+
+    # --------------------------------------------------------------- gym API
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self.noop_max > 0:
+            for _ in range(int(self.env.unwrapped.np_random.integers(1, self.noop_max + 1))):
+                obs, _, terminated, truncated, info = self.env.step(NOOP)
+                if terminated or truncated:
+                    obs, info = self.env.reset()
+        self._lives = self.ale.lives()
+        self._ram_stable = self.ale.getRAM().copy()  # a new episode always starts from its own state
+        return self._frame(obs, None), self._info(info, False)
+
+    def step(self, action):
+        # drive the ALE directly: one gym step per raw frame costs more than the emulation
+        ale_action = self._action_set[int(action)]
+        total, got = 0.0, 0
+        for i in range(self.frame_skip):
+            total += float(self.ale.act(ale_action))
+            if i >= self.frame_skip - 2:
+                self.ale.getScreenGrayscale(self._screens[got % 2])
+                got += 1
+            if self.ale.game_over():
+                break
+        if got == 0:  # ended before the last two frames: use the current screen
+            self.ale.getScreenGrayscale(self._screens[0])
+            got = 1
+        frame = self._screens[0] if got == 1 else np.maximum(self._screens[0], self._screens[1])
+        terminated = self.ale.game_over(with_truncation=False)
+        truncated = self.ale.game_truncated()
+        lives = self.ale.lives()
+        life_lost = lives < self._lives
+        self._lives = lives
+        if self.single_life and life_lost:
+            terminated = True
+        info = {"episode_frame_number": self.ale.getEpisodeFrameNumber(), "frame_number": self.ale.getFrameNumber()}
+        return self._frame(frame, None), total, bool(terminated), bool(truncated), self._info(info, life_lost)
+
+    # ------------------------------------------------- oracle / search hooks
+    def get_state(self):
+        """Snapshot for search (ALE state + the wrapper's own memory)."""
+        return self.ale.cloneState(), self._ram_stable.copy(), self._lives
+
+    def set_state(self, state) -> None:
+        ale_state, ram_stable, lives = state
+        self.ale.restoreState(ale_state)
+        self._ram_stable, self._lives = ram_stable.copy(), lives
+
+    def current_info(self) -> dict:
+        """The true-state ``info`` of the current state (no step taken)."""
+        ram = self.ale.getRAM().copy()
+        return dict(ram=ram, ram_stable=self._ram_stable.copy(), lives=np.int64(self._lives),
+                    room=np.int64(ram[self.room_address]), life_lost=np.array([False]))
+
+
+def make_atari_gym_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_action_probability: float = 0.0,
+                       single_life: bool = False, max_episode_frames: int = 108_000, render_mode=None,
+                       stable_fn=None) -> AtariPreprocessing:
+    """The preprocessed gymnasium env of ``game`` ("montezuma" or "venture")."""
+    import ale_py
+
+    ale_id, room_address = ATARI_GAMES[_check_game(game)]
+    gym.register_envs(ale_py)
+    raw = gym.make(ale_id, frameskip=1, obs_type="grayscale", repeat_action_probability=float(repeat_action_probability),
+                   full_action_space=False, max_num_frames_per_episode=int(max_episode_frames), render_mode=render_mode)
+    return AtariPreprocessing(raw, frame_skip=frame_skip, noop_max=noop_max, single_life=single_life,
+                              room_address=room_address, stable_fn=stable_fn)
+
+
+def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_action_probability: float = 0.0,
+                   frame_stack: int = 4, single_life: bool = False, step_cap: int = 500, seed=None,
+                   device="cpu", max_episode_frames: int = 108_000, abstraction=None, render_mode=None):
+    """TorchRL env of an Atari game with 4-frame stack, RAM abstraction and option signal.
+
+    Writes ``observation`` uint8 ``[frame_stack, 84, 84]``, the true-state keys ``ram``,
+    ``ram_stable``, ``lives``, ``room``, ``life_lost``, then ``abstract`` / ``predicates``
+    and ``("next", "option_reward"/"option_done"/"option_truncated")``. A life loss ends the
+    running option (``life_lost`` is the option signal's life-loss key).
+
+    Args:
+        game: "montezuma" or "venture".
+        abstraction: a :class:`~daqn.abstraction.Projection` to use instead of the game's own.
+        (others): see :class:`AtariPreprocessing`; ``seed`` seeds the env (no-op starts included).
+
+    Example:
+        >>> env = make_atari_env("montezuma", seed=0)
+        >>> td = env.reset()
+        >>> td["observation"].shape, int(td["room"])
+        (torch.Size([4, 84, 84]), 1)
+    """
+    from torchrl.data import Unbounded
+    from torchrl.envs import CatFrames, Compose, GymWrapper, TransformedEnv, UnsqueezeTransform
+    from torchrl.envs.gym_like import default_info_dict_reader
+
+    from daqn.abstraction.option_signal import OptionSignalTransform
+    from daqn.abstraction.transform import AbstractStateTransform
+
+    _check_game(game)
+    if int(frame_stack) < 1:
+        raise ValueError(f"make_atari_env: frame_stack must be >= 1, got {frame_stack!r}")
+    projection = projection_for(game) if abstraction is None else abstraction
+    for attr in ("spec", "info_keys", "project"):
+        if not hasattr(projection, attr):
+            raise TypeError(f"make_atari_env: abstraction {projection!r} is not a Projection (no {attr!r})")
+    stable_fn = getattr(projection, "is_stable", None)
+    gym_env = make_atari_gym_env(game, frame_skip, noop_max, repeat_action_probability, single_life,
+                                 max_episode_frames, render_mode, stable_fn)
+    base = GymWrapper(gym_env, categorical_action_encoding=True, device=device)
+    info_spec = {
+        "ram": Unbounded(shape=(128,), dtype=torch.uint8),
+        "ram_stable": Unbounded(shape=(128,), dtype=torch.uint8),
+        "lives": Unbounded(shape=(), dtype=torch.int64),
+        "room": Unbounded(shape=(), dtype=torch.int64),
+        "life_lost": Unbounded(shape=(1,), dtype=torch.bool),
+    }
+    for key, spec in projection.info_keys.items():
+        info_spec.setdefault(key, spec)
+    base.set_info_dict_reader(default_info_dict_reader(list(info_spec), spec=info_spec))
+    env = TransformedEnv(base, Compose(
+        UnsqueezeTransform(dim=-3, in_keys=["observation"]),
+        CatFrames(N=int(frame_stack), dim=-3, in_keys=["observation"]),
+        AbstractStateTransform(projection),
+        OptionSignalTransform(step_cap=step_cap, life_lost_key="life_lost"),
+    ))
+    env.abstraction = projection.spec
+    env.projection = projection
+    env.game = game
+    if seed is not None:
+        env.set_seed(int(seed))
+    return env
