@@ -1,0 +1,82 @@
+"""Export the planner's abstract graph to networkx and draw it to a PNG (dashboards).
+
+Nodes are discovered abstract states; edges are abstract transitions observed at the end of
+option runs (explore runs included), annotated with the option(s) that lead there, their
+global tries and success rates.
+
+Example:
+    >>> g = to_networkx(planner, describe=lambda a: f"room {a[0]}")
+    >>> draw_graph(planner, "l1_graph.png")
+"""
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+
+from daqn.planner.planner import EXPLORE, RMaxPlanner
+
+
+def _label(describe, abstract: tuple) -> str:
+    return str(describe(abstract)) if describe is not None else ",".join(str(v) for v in abstract)
+
+
+def to_networkx(planner: RMaxPlanner, describe=None) -> nx.DiGraph:
+    """The abstract graph as a ``networkx.DiGraph``.
+
+    Args:
+        planner: the L1 planner.
+        describe: optional ``abstract tuple -> str`` for node labels (default "a,b,c").
+
+    Node attributes: ``label``, ``abstract``, ``predicates``, ``value`` (R-Max V),
+    ``explore_count``. Edge attributes: ``count`` (observed transitions), ``options`` (ids,
+    -1 = explore), ``tries``, ``successes``, ``success_rate`` (over all runs of those options;
+    NaN when only explore runs led there), ``eval_success_rate`` (recent evaluation runs).
+    """
+    m = planner.model
+    g = nx.DiGraph()
+    values = planner.values() if m.num_states else np.zeros(0)
+    for s, (attrs, preds) in enumerate(zip(m.state_attrs, m.state_preds)):
+        g.add_node(s, label=_label(describe, attrs), abstract=attrs, predicates=preds,
+                   value=float(values[s]), explore_count=int(m.explore_count[s]))
+    for (s, t), info in m.transitions.items():
+        opts = sorted(info["options"])
+        # discovered options from s whose goal is t (whether or not they were the ones run)
+        aimed = [o for o in m.applicable_options(s) if m.goal_of(s, o) == m.state_attrs[t]]
+        tries = int(sum(m.tries[o] for o in aimed))
+        succ = int(sum(m.successes[o] for o in aimed))
+        rates = [r for r in (m.success_rate(o) for o in aimed) if r is not None]
+        g.add_edge(s, t, count=int(info["count"]), options=opts, aimed_options=aimed, tries=tries,
+                   successes=succ, success_rate=(succ / tries) if tries else math.nan,
+                   eval_success_rate=float(np.mean(rates)) if rates else math.nan,
+                   explore_only=opts == [EXPLORE])
+    return g
+
+
+def draw_graph(planner: RMaxPlanner, path_png, describe=None, title: str | None = None) -> str:
+    """Draw the abstract graph (node colour = value, edge colour = success rate) to a PNG.
+
+    Returns the path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = to_networkx(planner, describe)
+    fig, ax = plt.subplots(figsize=(10, 8), dpi=100)
+    if g.number_of_nodes():
+        pos = nx.spring_layout(g, seed=0)
+        values = [g.nodes[n]["value"] for n in g.nodes]
+        nx.draw_networkx_nodes(g, pos, ax=ax, node_color=values, cmap="viridis", node_size=300)
+        nx.draw_networkx_labels(g, pos, ax=ax, labels={n: g.nodes[n]["label"] for n in g.nodes}, font_size=6)
+        rates = [0.0 if math.isnan(d["success_rate"]) else d["success_rate"] for _, _, d in g.edges(data=True)]
+        nx.draw_networkx_edges(g, pos, ax=ax, edge_color=rates, edge_cmap=plt.cm.RdYlGn,
+                               edge_vmin=0.0, edge_vmax=1.0, arrows=True, width=1.2)
+    stats = planner.stats()
+    ax.set_title(title or f"L1 graph: {stats['l1_states']} states, {stats['l1_options']} options")
+    ax.axis("off")
+    fig.savefig(str(path_png), bbox_inches="tight")
+    plt.close(fig)
+    return str(path_png)

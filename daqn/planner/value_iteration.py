@@ -1,0 +1,140 @@
+"""Vectorised, warm-started value iteration over the factored R-Max model.
+
+Every Bellman sweep is a handful of numpy array operations over flattened
+(state, applicable option, outcome) entries -- no Python loop over states:
+
+    Q(s,o) = R(o) + gamma * sum_d T(o,d) (1 - E(o,d)) V(apply(s,d))     (known o)
+    Q(s,o) = rmax / (1 - gamma)                                          (unknown o, R-Max)
+    V(s)   = max(max_o Q(s,o), Q(s, explore))
+
+``bincount`` sums entries per pair and ``maximum.reduceat`` takes the max per state over
+pairs sorted by state. The sort order is cached until the model's structure changes.
+
+Example:
+    >>> vi = ValueIteration(gamma=0.99, rmax=1.0, m=100)
+    >>> V, Q, iters = vi.solve(model, V0=None, optimistic=True)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from daqn.planner.model import FactoredModel
+
+
+class ValueIteration:
+    """Solves the model's Bellman equation; caches index arrays between calls.
+
+    Args:
+        gamma: L1 discount.
+        rmax: R-Max reward; unknown options and unretired explore options are worth
+            ``rmax / (1 - gamma)``.
+        m: tries after which an option counts as known.
+        n_explore: executions after which a state's explore option retires (kept while the
+            state has no other applicable option).
+        tol: stop when the largest value change in a sweep is below this.
+        max_iters: hard cap on sweeps per solve.
+    """
+
+    def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
+                 tol: float = 1e-4, max_iters: int = 1000):
+        if not 0.0 <= gamma < 1.0:
+            raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
+        if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
+            raise ValueError(
+                f"ValueIteration: need m >= 1, n_explore >= 0, tol > 0, max_iters >= 1 "
+                f"(got m={m}, n_explore={n_explore}, tol={tol}, max_iters={max_iters})"
+            )
+        self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
+        self.tol, self.max_iters = float(tol), int(max_iters)
+        self.vmax = self.rmax / (1.0 - self.gamma)
+        self._version = None
+        self._cache: dict = {}
+
+    def _structure(self, model: FactoredModel) -> dict:
+        if self._version != model.structure_version:
+            a = model.arrays()
+            order = np.argsort(a["pair_state"], kind="stable")
+            sorted_states = a["pair_state"][order]
+            has, starts = np.unique(sorted_states, return_index=True)
+            a.update(order=order, states_with_pairs=has, starts=starts,
+                     n_pairs_per_state=np.bincount(a["pair_state"], minlength=model.num_states))
+            a["entry_option"] = a["pair_option"][a["entry_pair"]] if len(a["entry_pair"]) else \
+                np.zeros(0, np.int64)
+            self._cache, self._version = a, model.structure_version
+        return self._cache
+
+    def explore_active(self, model: FactoredModel) -> np.ndarray:
+        """bool [S]: the state's explore option is still available."""
+        a = self._structure(model)
+        counts = model.explore_count.view()
+        return (counts < self.n_explore) | (a["n_pairs_per_state"] == 0)
+
+    def solve(self, model: FactoredModel, V0: np.ndarray | None = None, optimistic: bool = True):
+        """Run value iteration; returns ``(V [S], Q [P] per pair, sweeps)``.
+
+        Args:
+            model: the factored model.
+            V0: warm start (shorter than S is padded: new states start at the optimistic value
+                in R-Max mode, 0 in evaluation mode).
+            optimistic: R-Max planning (True) or evaluation planning over known options only
+                (unknown options and explore excluded, undiscovered outcomes worth 0).
+        """
+        S = model.num_states
+        a = self._structure(model)
+        P = len(a["pair_state"])
+        st = model.statistics()
+        fill = self.vmax if optimistic else 0.0
+        V = np.full(S, fill)
+        if V0 is not None and len(V0):
+            k = min(len(V0), S)
+            V[:k] = np.asarray(V0, np.float64)[:k]
+        if S == 0:
+            return V, np.zeros(0), 0
+        tries = st["tries"]
+        known_opt = tries >= self.m
+        known_pair = known_opt[a["pair_option"]] if P else np.zeros(0, bool)
+        # per-entry weights gamma * T(o,d) * (1 - E(o,d)), restricted to known pairs
+        if len(a["entry_pair"]):
+            keep = known_pair[a["entry_pair"]]
+            e_pair = a["entry_pair"][keep]
+            e_next = a["entry_next"][keep]
+            e_out = a["entry_outcome"][keep]
+            e_opt = a["entry_option"][keep]
+            cnt = st["outcome_count"][e_out]
+            term = np.divide(st["outcome_terminal"][e_out], cnt, out=np.zeros_like(cnt), where=cnt > 0)
+            w = self.gamma * cnt / np.maximum(tries[e_opt], 1.0) * (1.0 - term)
+        else:
+            e_pair = e_next = np.zeros(0, np.int64)
+            w = np.zeros(0)
+        r_opt = st["reward_sum"] / np.maximum(tries, 1.0)
+        r_pair = r_opt[a["pair_option"]] if P else np.zeros(0)
+        q_unknown = self.vmax if optimistic else -np.inf
+        q_const = np.where(known_pair, r_pair, q_unknown)
+        if optimistic:
+            base = np.where(self.explore_active(model), self.vmax, -np.inf)
+        else:
+            base = np.full(S, -np.inf)
+        order, has, starts = a["order"], a["states_with_pairs"], a["starts"]
+        V_ext = np.empty(S + 1)
+
+        def q_of(V):
+            V_ext[:S] = V
+            V_ext[S] = fill  # index -1 (UNDISCOVERED) reads this slot
+            s = np.bincount(e_pair, weights=w * V_ext[e_next], minlength=P) if P else np.zeros(0)
+            return np.where(known_pair, q_const + s, q_const)
+
+        def v_of(Q):
+            Vn = base.copy()
+            if P:
+                Vn[has] = np.maximum(Vn[has], np.maximum.reduceat(Q[order], starts))
+            Vn[~np.isfinite(Vn)] = 0.0
+            return Vn
+
+        sweeps = 0
+        for sweeps in range(1, self.max_iters + 1):
+            Vn = v_of(q_of(V))
+            delta = np.max(np.abs(Vn - V))
+            V = Vn
+            if delta < self.tol:
+                break
+        return V, q_of(V), sweeps

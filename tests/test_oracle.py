@@ -1,0 +1,86 @@
+"""OracleL0 on the real Four Rooms grid world (daqn/envs/gridworld) and with the collector."""
+import os
+import sys
+
+import pytest
+import torch
+
+from daqn.planner import RMaxPlanner
+from daqn.planner.collector import PlannerCollector
+from daqn.planner.oracle import OracleL0
+
+factory = pytest.importorskip("daqn.envs.factory")
+
+
+def run_option(env, oracle, goal, max_steps=60):
+    """Play the oracle from the env's current state until the abstract state changes."""
+    td = env.reset()
+    start = td["abstract"].clone()
+    n = start.shape[-1]
+    for step in range(1, max_steps + 1):
+        td.set("option", torch.tensor(1))
+        td.set("option_start", start)
+        td.set("option_goal", torch.tensor(goal, dtype=torch.int64).reshape(n))
+        td.set("option_steps", torch.tensor(step - 1))
+        td.set("epsilon", torch.tensor(0.0))
+        td = oracle(td)
+        out, td = env.step_and_maybe_reset(td)
+        nxt = out["next", "abstract"]
+        if not torch.equal(nxt, start) or out["next", "done"].any():
+            return nxt.tolist(), step
+    return td["abstract"].tolist(), max_steps
+
+
+def test_oracle_reaches_adjacent_room_and_fails_where_no_path():
+    env = factory.make_env("four_rooms", seed=0, step_cap=100)
+    oracle = OracleL0(env, seed=0)
+    start = env.reset()["abstract"].tolist()
+    assert start == [1, 0, 0, 0]  # room 1, no key, key 0 there, door 0 locked
+    end, steps = run_option(env, oracle, [0, 0, 0, 0])
+    assert end == [0, 0, 0, 0] and steps <= 30  # BFS path through the maze (22 steps)
+    searches = oracle.searches
+    end2, steps2 = run_option(env, oracle, [0, 0, 0, 0])  # cached plan: no new search
+    assert end2 == end and steps2 == steps and oracle.searches == searches
+    # diagonal room and the room behind the locked door: no path inside room 1 -> skill fails
+    failures = oracle.failures
+    for goal in ([2, 0, 0, 0], [3, 0, 0, 0]):
+        td = env.reset()
+        td.set("option_start", td["abstract"].clone())
+        td.set("option_goal", torch.tensor(goal))
+        oracle(td)
+    assert oracle.failures == failures + 2
+    # the search left the live env where it was
+    u = env.base_env._env.unwrapped
+    assert u.get_state() == u.start_state()
+
+
+def test_explore_under_oracle_is_random():
+    env = factory.make_env("four_rooms", seed=0, step_cap=100)
+    oracle = OracleL0(env, seed=0)
+    td = env.reset()
+    td.set("option_start", td["abstract"].clone())
+    td.set("option_goal", torch.full((4,), -1, dtype=torch.int64))
+    actions = {int(oracle(td)["action"]) for _ in range(40)}
+    assert len(actions) == 4 and oracle.searches == 0
+
+
+def test_planner_with_oracle_skills_succeeds():
+    env = factory.make_env("four_rooms", seed=0, step_cap=500)
+    oracle = OracleL0(env, seed=0)
+    planner = RMaxPlanner(4, 3, m=2, n_explore=2, gamma=0.95, seed=0)
+    collector = PlannerCollector(env, oracle, planner, frames_per_batch=100, total_frames=700, step_cap=500)
+    for _ in collector:
+        pass
+    model = planner.model
+    tried = [o for o in range(model.num_options) if model.tries[o] > 0]
+    assert planner.stats()["l1_states"] >= 2 and len(tried) >= 2
+    rate = sum(model.successes[o] for o in tried) / sum(model.tries[o] for o in tried)
+    assert rate >= 0.9, rate
+
+
+def test_oracle_rejects_envs_without_grid_api():
+    sys.path.insert(0, os.path.dirname(__file__))
+    from chain_env import ChainEnv
+
+    with pytest.raises(TypeError, match="gymnasium env"):
+        OracleL0(ChainEnv())

@@ -1,0 +1,129 @@
+"""FactoredModel structure and ValueIteration against a slow reference implementation."""
+import numpy as np
+import pytest
+
+from daqn.planner import FactoredModel, ValueIteration, apply_diff, diff_applies, diff_between
+from daqn.planner.model import UNDISCOVERED
+
+
+def test_diff_apply_roundtrip_and_errors():
+    d = diff_between([1, 2, 3], [1, 5, 0])
+    assert d == ((1, 2, 5), (2, 3, 0))
+    assert diff_applies((7, 2, 3), d) and not diff_applies((7, 2, 4), d)
+    assert apply_diff((7, 2, 3), d) == (7, 5, 0)
+    with pytest.raises(ValueError, match="shapes differ"):
+        diff_between([1, 2], [1, 2, 3])
+    m = FactoredModel(3, 1)
+    with pytest.raises(ValueError, match="expected 3 attributes"):
+        m.add_state([1, 2], [True])
+    with pytest.raises(ValueError, match="non-empty"):
+        m.add_option((), [True])
+
+
+def random_model(rng, n_states=40, n_opts=15, n_attr=3, n_pred=1, runs=300):
+    m = FactoredModel(n_attr, n_pred)
+    for _ in range(n_states):
+        m.add_state(rng.integers(0, 3, n_attr), rng.integers(0, 2, n_pred).astype(bool))
+    for _ in range(n_opts):
+        i = int(rng.integers(n_attr))
+        a, b = rng.choice(3, 2, replace=False)
+        m.add_option(((i, int(a), int(b)),), rng.integers(0, 2, n_pred).astype(bool))
+    for _ in range(runs):
+        o = int(rng.integers(m.num_options))
+        k = int(rng.integers(4))
+        diff = m.option_diff[o] if k < 2 else (() if k == 2 else ((int(rng.integers(n_attr)), 1, 2),))
+        m.record_outcome(o, diff, reward=float(rng.random()), terminal=bool(rng.random() < 0.2))
+    return m
+
+
+def test_applicability_is_incremental_and_matches_brute_force():
+    rng = np.random.default_rng(0)
+    m = random_model(rng)
+    got = {(s, o) for s, o in zip(m.pair_state, m.pair_option)}
+    want = {(s, o) for s in range(m.num_states) for o in range(m.num_options)
+            if m.state_preds[s] == m.option_preds[o] and diff_applies(m.state_attrs[s], m.option_diff[o])}
+    assert got == want and len(got) == len(m.pair_state)
+    # every (pair, outcome) entry exists once and points where it should
+    for p, out, nxt in zip(m.entry_pair, m.entry_outcome, m.entry_next):
+        s, d = m.pair_state[p], m.outcome_diff[out]
+        assert m.outcome_option[out] == m.pair_option[p]
+        if not diff_applies(m.state_attrs[s], d):
+            assert nxt == s
+        else:
+            target = apply_diff(m.state_attrs[s], d)
+            assert nxt == m.state_index.get(target, UNDISCOVERED)
+    n_entries = sum(len(m.option_outcomes[m.pair_option[p]]) for p in range(len(m.pair_state)))
+    assert len(m.entry_pair) == n_entries
+
+
+def test_new_state_resolves_pending_outcomes():
+    m = FactoredModel(1, 0)
+    s0 = m.add_state([0], [])
+    o = m.add_option(((0, 0, 1),), [])
+    m.record_outcome(o, ((0, 0, 1),), 0.0, False)
+    assert m.entry_next == [UNDISCOVERED]
+    s1 = m.add_state([1], [])
+    assert m.entry_next == [s1] and s0 == 0
+
+
+def reference_vi(m, gamma, rmax, mm, n_explore, optimistic, iters=3000):
+    """Slow loop-over-states value iteration (the paper's Algorithm 1 with R-Max)."""
+    vmax = rmax / (1 - gamma)
+    V = np.zeros(m.num_states)
+    for _ in range(iters):
+        Vn = np.zeros_like(V)
+        for s in range(m.num_states):
+            opts = m.applicable_options(s)
+            qs = []
+            if optimistic and (m.explore_count[s] < n_explore or not opts):
+                qs.append(vmax)
+            for o in opts:
+                if m.tries[o] < mm:
+                    if optimistic:
+                        qs.append(vmax)
+                    continue
+                q = m.reward_sum[o] / m.tries[o]
+                for d, out in m.option_outcomes[o].items():
+                    c = m.outcome_count[out]
+                    if c == 0:
+                        continue
+                    t = c / m.tries[o]
+                    e = m.outcome_terminal[out] / c
+                    if diff_applies(m.state_attrs[s], d):
+                        nxt = m.state_index.get(apply_diff(m.state_attrs[s], d))
+                        v = (vmax if optimistic else 0.0) if nxt is None else V[nxt]
+                    else:
+                        v = V[s]
+                    q += gamma * t * (1 - e) * v
+                qs.append(q)
+            Vn[s] = max(qs) if qs else 0.0
+        V = Vn
+    return V
+
+
+@pytest.mark.parametrize("optimistic", [True, False])
+def test_vectorised_vi_equals_reference(optimistic):
+    rng = np.random.default_rng(1)
+    m = random_model(rng)
+    for s in range(m.num_states):
+        m.explore_count[s] = int(rng.integers(0, 4))
+    vi = ValueIteration(gamma=0.9, rmax=1.0, m=15, n_explore=2, tol=1e-10, max_iters=5000)
+    V, Q, sweeps = vi.solve(m, None, optimistic)
+    ref = reference_vi(m, 0.9, 1.0, 15, 2, optimistic, iters=400)
+    assert 1 < sweeps < 5000
+    np.testing.assert_allclose(V, ref, atol=1e-6)
+    assert np.isfinite(Q).sum() > 0
+    # warm start from the solution converges immediately to the same values
+    V2, _, sweeps2 = vi.solve(m, V, optimistic)
+    assert sweeps2 <= 2
+    np.testing.assert_allclose(V2, V, atol=1e-8)
+
+
+def test_checkpoint_roundtrip_keeps_structure_and_counts():
+    rng = np.random.default_rng(2)
+    m = random_model(rng, runs=100)
+    m2 = FactoredModel.from_state_dict(m.state_dict())
+    vi = ValueIteration(gamma=0.9, m=5, tol=1e-9, max_iters=3000)
+    np.testing.assert_allclose(vi.solve(m2, None)[0], ValueIteration(gamma=0.9, m=5, tol=1e-9,
+                                                                      max_iters=3000).solve(m, None)[0])
+    assert m2.outcome_diff == m.outcome_diff and m2.tries.tolist() == m.tries.tolist()
