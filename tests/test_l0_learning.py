@@ -10,6 +10,7 @@ from torchrl.data import Categorical, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 
 from daqn.agents import DDQNMMCLoss, DQNLearner, GridMLP, make_optimizer, make_policy, make_q_module
+from daqn.agents.optim import CenteredRMSprop
 
 SIZE = 5
 MOVES = np.array([(0, -1), (0, 1), (-1, 0), (1, 0)])  # up, down, left, right as (dx, dy)
@@ -199,9 +200,24 @@ def test_make_optimizer_defaults_and_errors():
     params = [torch.nn.Parameter(torch.zeros(2))]
     rms = make_optimizer(params)
     group = rms.param_groups[0]
-    assert isinstance(rms, torch.optim.RMSprop) and group["lr"] == 2.5e-4
-    assert (group["alpha"], group["eps"], group["centered"]) == (0.95, 0.01, True)
+    assert isinstance(rms, CenteredRMSprop) and group["lr"] == 2.5e-4
+    assert (group["alpha"], group["eps"]) == (0.95, 0.01)
     adam = make_optimizer(params, "Adam", lr=1e-3, eps=1e-8)
     assert isinstance(adam, torch.optim.Adam) and adam.param_groups[0]["eps"] == 1e-8
     with pytest.raises(ValueError, match="unknown optimizer 'sgd'"):
         make_optimizer(params, "sgd")
+
+
+def test_centered_rmsprop_matches_the_dqn_update_by_hand():
+    p = torch.nn.Parameter(torch.tensor([1.0, -2.0, 0.5]))
+    opt = CenteredRMSprop([p], lr=0.1, alpha=0.9, eps=0.01)
+    grads = [torch.tensor([0.5, -1.0, 0.0]), torch.tensor([0.25, 2.0, 0.0])]
+    expected, n, m = p.detach().clone(), torch.zeros(3), torch.zeros(3)
+    for g in grads:
+        p.grad = g.clone()
+        opt.step()
+        n = 0.9 * n + 0.1 * g * g
+        m = 0.9 * m + 0.1 * g
+        expected = expected - 0.1 * g / torch.sqrt(n - m * m + 0.01)
+    assert torch.allclose(p.detach(), expected, atol=1e-6)
+    assert p[2].item() == 0.5  # a zero gradient (an undiscovered head) leaves the weight alone

@@ -12,11 +12,12 @@ from collections.abc import Iterable
 import torch
 from torchrl.objectives import HardUpdate, LossModule
 
+from daqn.agents.optim import CenteredRMSprop
 from daqn.agents.qnet import find_multihead_nets
 
 OPTIMIZER_DEFAULTS = {
     # DQN (Mnih et al., 2015) RMSProp: squared-gradient decay 0.95, min squared gradient 0.01.
-    "rmsprop": (torch.optim.RMSprop, {"alpha": 0.95, "eps": 0.01, "centered": True, "momentum": 0.0}),
+    "rmsprop": (CenteredRMSprop, {"alpha": 0.95, "eps": 0.01}),
     "adam": (torch.optim.Adam, {"eps": 1e-4}),
 }
 

@@ -11,6 +11,7 @@ Example:
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -77,6 +78,7 @@ def draw_graph(planner: RMaxPlanner, path_png, describe=None, title: str | None 
     stats = planner.stats()
     ax.set_title(title or f"L1 graph: {stats['l1_states']} states, {stats['l1_options']} options")
     ax.axis("off")
+    Path(path_png).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(str(path_png), bbox_inches="tight")
     plt.close(fig)
     return str(path_png)
