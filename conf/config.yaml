@@ -1,0 +1,37 @@
+# daqn-train's default: DAQN on Four Rooms with grid observations, sized for 2 CPU cores.
+# Every key is declared in daqn/config.py (TrainConfig); a misspelt key fails at start-up.
+defaults:
+  - train_schema
+  - env: four_rooms
+  - agent: daqn
+  - logger: csv
+  - _self_
+
+seed: 0
+total_frames: 300000
+device: auto
+resume: false
+progress: true
+
+eval:
+  every_frames: 25000
+  frames: 5000
+  epsilon: 0.01
+
+checkpoint:
+  every_frames: 50000
+
+collector:
+  num_envs: 1
+  frames_per_batch: 32
+
+hydra:
+  run:
+    dir: outputs/${env.name}/${agent.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [resume, hydra.run.dir, hydra.sweep.dir]

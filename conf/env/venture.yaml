@@ -1,0 +1,4 @@
+defaults:
+  - atari_schema
+  - _self_
+name: venture

@@ -1,0 +1,171 @@
+"""DAQNAgent: the L1 planner steering the multi-head L0 network, assembled from config.
+
+It owns the pieces the training loop drives: the :class:`~daqn.planner.RMaxPlanner`, the L0
+policy (multi-head Q network, or the oracle for ``agent.l0=oracle``), the option-tagged replay
+and the learner. Evaluation runs the same planner greedily over known options, L0 at epsilon 0.01.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from daqn.agents.common import (
+    DevicePolicy, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
+)
+from daqn.agents.policy import make_policy
+from daqn.agents.qnet import make_q_module
+from daqn.planner.collector import PlannerCollector
+from daqn.planner.planner import RMaxPlanner
+
+L0_KINDS = ("dqn", "oracle")
+
+
+class HeadAllocator(TensorDictModuleBase):
+    """Gives every option the planner has discovered its own L0 head before the policy acts."""
+
+    in_keys = ["option"]
+    out_keys: list = []
+
+    def __init__(self, planner: RMaxPlanner, qnet):
+        super().__init__()
+        self.planner, self.qnet = planner, qnet
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        needed = self.planner.model.num_options + 1  # head 0 is shared by the explore options
+        if needed > self.qnet.num_heads:
+            self.qnet.ensure_heads(needed)
+        return tensordict
+
+
+class EvalEpsilon(TensorDictModuleBase):
+    """Caps the planner's per-option epsilon during evaluation (the paper evaluates at 0.01)."""
+
+    in_keys = ["epsilon"]
+    out_keys = ["epsilon"]
+
+    def __init__(self, epsilon: float):
+        super().__init__()
+        self.epsilon = float(epsilon)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set("epsilon", tensordict.get("epsilon").clamp(max=self.epsilon))
+        return tensordict
+
+
+class DAQNAgent:
+    """L1 R-Max planner + L0 multi-head DQN (or oracle skills), driven by ``daqn.train``."""
+
+    def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
+                 network=None, replay=None, optim=None, learner=None, _target_: str | None = None):
+        if l0 not in L0_KINDS:
+            raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
+        self.name, self.l0, self.device = name, l0, torch.device(device)
+        spec = env.abstraction
+        self.spec = spec
+        self.step_cap = int(getattr(_option_signal(env), "step_cap", 500))
+        self.planner = RMaxPlanner(
+            spec.num_attributes, spec.num_predicates, m=planner.m, n_explore=planner.n_explore,
+            rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
+            eval_fraction=planner.eval_fraction, success_window=planner.success_window,
+            min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
+        )
+        self.replay = self.learner = None
+        if l0 == "oracle":
+            from daqn.planner.oracle import OracleL0
+
+            self.policy = OracleL0(env, num_actions=int(env.action_spec.space.n), seed=seed)
+            self.eval_policy_for = lambda eval_env: OracleL0(eval_env, num_actions=int(env.action_spec.space.n),
+                                                             seed=seed + 1)
+            return
+        q = make_q_module(make_trunk(observation_shape(env), network.hidden),
+                          int(env.action_spec.space.n), capacity=network.head_capacity).to(self.device)
+        self.qnet = q.module
+        greedy = DevicePolicy(make_policy(q, env.action_spec), self.device,
+                              in_keys=["observation", "option", "epsilon"], out_keys=["action"])
+        allocate = HeadAllocator(self.planner, self.qnet)
+        self.policy = _Sequence(allocate, greedy)
+        self.eval_policy_for = lambda eval_env: _Sequence(allocate, self._eval_epsilon, greedy)
+        self._eval_epsilon = EvalEpsilon(planner.min_epsilon)
+        self.replay = make_replay(env, replay, learner.gamma, self.device, seed)
+        self.learner = make_learner(q, learner, optim)
+        self._epsilons: list[float] = []
+
+    # -- the loop's interface ---------------------------------------------------------------
+    def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:
+        self.collector = PlannerCollector(env, self.policy, self.planner, frames_per_batch=frames_per_batch,
+                                          total_frames=total_frames, step_cap=self.step_cap)
+        return self.collector
+
+    def observe(self, batch: TensorDictBase) -> list[float]:
+        """Store the batch and run the L0 updates it is due (none for the oracle)."""
+        self._epsilons.append(float(batch.get("epsilon").float().mean()))
+        if self.learner is None:
+            return []
+        self.replay.extend(batch)
+        out = self.learner.step(self.replay, batch.numel())
+        return [out["loss"]] if out else []
+
+    def evaluate(self, env, frames: int, epsilon: float = 0.01) -> float:
+        """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``."""
+        if self.learner is not None:
+            self._eval_epsilon.epsilon = epsilon
+        collector = PlannerCollector(env, self.eval_policy_for(env), self.planner,
+                                     frames_per_batch=min(frames, 500), total_frames=frames,
+                                     step_cap=self.step_cap, evaluate=True)
+        return mean_eval_return(collector)
+
+    def stats(self) -> dict:
+        s = self.planner.stats()
+        eps = sum(self._epsilons) / len(self._epsilons) if self._epsilons else None
+        self._epsilons = []
+        return {"l1_states": s["l1_states"], "l1_options": s["l1_options"],
+                "option_success_mean": s["option_success_mean"], "epsilon_mean": eps}
+
+    def draw_graph(self, path):
+        from daqn.planner.graph import draw_graph
+
+        if self.planner.model.num_states == 0:
+            return None
+        return draw_graph(self.planner, path, describe=self.spec.describe)
+
+    def state_dict(self, replay_max_bytes: int = 0) -> dict:
+        state = {"planner": self.planner.state_dict()}
+        if self.learner is not None:
+            state["learner"] = self.learner.state_dict()
+            if self.replay.nbytes() <= replay_max_bytes:
+                state["replay"] = self.replay.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.planner.load_state_dict(state["planner"])
+        if self.learner is not None:
+            self.learner.load_state_dict(state["learner"])
+            if "replay" in state:
+                self.replay.load_state_dict(state["replay"])
+
+
+class _Sequence(TensorDictModuleBase):
+    """Calls modules in order (a TensorDictSequential without key bookkeeping)."""
+
+    def __init__(self, *modules):
+        super().__init__()
+        self.modules_ = torch.nn.ModuleList(modules)
+        self.in_keys = sorted({k for m in modules for k in m.in_keys}, key=str)
+        self.out_keys = sorted({k for m in modules for k in m.out_keys}, key=str)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        for module in self.modules_:
+            tensordict = module(tensordict)
+        return tensordict
+
+
+def _option_signal(env):
+    """The env's OptionSignalTransform (for its step cap), or None."""
+    from daqn.abstraction.option_signal import OptionSignalTransform
+
+    transform = getattr(env, "transform", None)
+    for t in (transform if transform is not None and hasattr(transform, "__iter__") else [transform]):
+        if isinstance(t, OptionSignalTransform):
+            return t
+    return None

@@ -1,0 +1,72 @@
+"""Atomic checkpoints: a run killed at any moment leaves either the old or the new file, never half."""
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+def rng_state() -> dict:
+    """The global RNG states a run depends on (python, numpy, torch)."""
+    return {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file in the same folder, fsync it, then rename over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return path
+
+
+def load(path: str | os.PathLike) -> Any:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+class Checkpointer:
+    """Writes ``RUN_DIR/checkpoint.pt`` atomically; stale temporary files are removed on start."""
+
+    def __init__(self, run_dir: str | os.PathLike):
+        self.run_dir = Path(run_dir)
+        self.path = self.run_dir / CHECKPOINT_NAME
+        for stale in self.run_dir.glob(f".{CHECKPOINT_NAME}.tmp-*"):
+            stale.unlink(missing_ok=True)
+
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    def save(self, state: dict) -> Path:
+        return save_atomic(state, self.path)
+
+    def load(self) -> dict:
+        if not self.path.exists():
+            raise FileNotFoundError(
+                f"resume=true but no checkpoint at {self.path}; point hydra.run.dir at the run to resume"
+            )
+        return load(self.path)

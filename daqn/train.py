@@ -1,0 +1,173 @@
+"""daqn-train: the Hydra entry point.
+
+Components are built from the config above the loop; the loop itself collects, stores and
+updates, evaluates, logs and checkpoints, and stays short. Run ``daqn-train --help`` for the
+config groups, e.g. ``daqn-train env=toy_mr total_frames=5000000 seed=3`` or
+``daqn-train -m env=four_rooms,toy_mr seed=0,1,2``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import random
+import sys
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from daqn.checkpoint import Checkpointer, rng_state, set_rng_state
+from daqn.config import register_configs
+from daqn.logging import RunLogger
+from daqn.metrics import EpisodeTracker, RateMeter
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+METRIC_COLUMNS = [
+    "frames", "fps", "train_reward", "eval_reward", "rooms_discovered", "l1_states",
+    "l1_options", "option_success_mean", "epsilon_mean", "loss",
+]
+register_configs()
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def build_envs(cfg: DictConfig):
+    """The training env (``collector.num_envs`` copies) and a separate evaluation env."""
+    extra = {}
+    if cfg.collector.num_envs > 1:
+        extra = {"num_envs": cfg.collector.num_envs, "parallel": cfg.collector.parallel}
+    env = instantiate(cfg.env, seed=cfg.seed, **extra)
+    eval_env = instantiate(cfg.env, seed=cfg.seed + 1_000_003)
+    return env, eval_env
+
+
+def next_multiple(frames: int, every: int) -> int:
+    return (frames // every + 1) * every
+
+
+def run(cfg: DictConfig, run_dir: Path) -> dict:
+    """Train one agent in ``run_dir``; returns the final metrics row."""
+    seed_everything(cfg.seed)
+    device = resolve_device(cfg.device)
+    env, eval_env = build_envs(cfg)
+    agent = instantiate(cfg.agent, env=env, device=device, seed=cfg.seed, _recursive_=False)
+    logger = RunLogger(
+        run_dir, columns=METRIC_COLUMNS, backends=tuple(cfg.logger.backends),
+        exp_name=run_dir.name, project=cfg.logger.project,
+        group=cfg.logger.group or f"{cfg.env.name}-{cfg.agent.name}",
+        wandb_mode=cfg.logger.wandb_mode, resume=cfg.resume,
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )
+    (run_dir / "run_info.json").write_text(
+        json.dumps({"agent": cfg.agent.name, "seed": cfg.seed, "env": cfg.env.name})
+    )
+    ckpt = Checkpointer(run_dir)
+    tracker, meter = EpisodeTracker(), RateMeter()
+    frames, eval_reward = 0, math.nan
+    if cfg.resume and ckpt.exists():
+        state = ckpt.load()
+        agent.load_state_dict(state["agent"])
+        tracker.load_state_dict(state["tracker"])
+        set_rng_state(state["rng"])
+        frames, eval_reward = state["frames"], state["eval_reward"]
+        logger.truncate_after(frames)
+        print(f"resumed {run_dir} at frame {frames}")
+    meter.frames0 = frames
+    next_eval = next_multiple(frames, cfg.eval.every_frames)
+    next_log = next_multiple(frames, cfg.logger.every_frames)
+    next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
+    next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
+
+    def save_checkpoint():
+        ckpt.save({
+            "frames": frames, "eval_reward": eval_reward, "agent": agent.state_dict(
+                replay_max_bytes=cfg.checkpoint.replay_max_bytes),
+            "tracker": tracker.state_dict(), "rng": rng_state(),
+            "config": OmegaConf.to_container(cfg, resolve=True),
+        })
+
+    collector = agent.make_collector(
+        env, frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=max(cfg.total_frames - frames, 0),
+    )
+    bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", disable=not cfg.progress,
+               dynamic_ncols=True, file=sys.stdout)
+    losses, train_returns, row = [], [], {}
+    try:
+        for batch in collector:
+            frames += batch.numel()
+            tracker.update(batch)
+            losses += agent.observe(batch)
+            row = {}
+            if frames >= next_eval:
+                eval_reward = agent.evaluate(eval_env, cfg.eval.frames, cfg.eval.epsilon)
+                row["eval_reward"] = eval_reward
+                next_eval = next_multiple(frames, cfg.eval.every_frames)
+            train_returns += tracker.drain_returns()
+            if row or frames >= next_log or frames >= cfg.total_frames:
+                row.update(agent.stats())
+                row.update(fps=meter.rate(frames),
+                           train_reward=np.mean(train_returns) if train_returns else None,
+                           rooms_discovered=len(tracker.rooms),
+                           loss=np.mean(losses) if losses else None)
+                logger.log_scalars(frames, row)
+                losses, train_returns = [], []
+                next_log = next_multiple(frames, cfg.logger.every_frames)
+            if frames >= next_graph:
+                png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
+                if png is not None:
+                    logger.log_image("abstract_graph", png, frames)
+                next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
+            if frames >= next_ckpt:
+                save_checkpoint()
+                next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
+            bar.update(batch.numel())
+            bar.set_postfix(rooms=len(tracker.rooms), eval=f"{eval_reward:.2f}", refresh=False)
+            if cfg.stop_at_eval_reward is not None and eval_reward >= cfg.stop_at_eval_reward:
+                break
+    except FloatingPointError as err:
+        bar.close()
+        logger.close()
+        raise SystemExit(
+            f"training stopped at frame {frames}: {err}. The last good checkpoint is kept at "
+            f"{ckpt.path if ckpt.exists() else '(none written yet)'}"
+        ) from err
+    finally:
+        collector.shutdown()
+    bar.close()
+    save_checkpoint()
+    png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
+    logger.close()
+    summary = {"frames": frames, "eval_reward": eval_reward, "rooms_discovered": len(tracker.rooms)}
+    print(f"\nrun finished: {json.dumps(summary)}")
+    print(f"  metrics:    {logger.metrics_path}")
+    print(f"  checkpoint: {ckpt.path}")
+    if png is not None:
+        print(f"  graph:      {png}")
+    print(f"  plot:       daqn-plot {run_dir} --out {run_dir / 'plots' / 'curves.png'}")
+    return summary
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def main(cfg: DictConfig) -> float:
+    summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    return summary["eval_reward"]
+
+
+if __name__ == "__main__":
+    main()

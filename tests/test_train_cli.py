@@ -1,0 +1,92 @@
+"""daqn-train through its real command line: loggers, multirun, resume, config errors."""
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# A few thousand frames with learning switched on early: seconds, not minutes.
+SMALL = [
+    "total_frames=2000", "eval.every_frames=1000", "eval.frames=200", "logger.every_frames=500",
+    "checkpoint.every_frames=1000", "agent.replay.capacity=5000", "agent.learner.learning_starts=300",
+    "progress=false",
+]
+
+
+def daqn_train(*overrides, check=True):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_SILENT": "true"}
+    proc = subprocess.run([sys.executable, "-m", "daqn.train", *overrides], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"daqn-train failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def read_metrics(run_dir: Path) -> list[dict]:
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """One short run logging to every backend at once (the run the tests below inspect)."""
+    run_dir = tmp_path_factory.mktemp("cli") / "run"
+    proc = daqn_train(*SMALL, "logger.backends=[csv,tensorboard,wandb]", f"hydra.run.dir={run_dir}")
+    return run_dir, proc
+
+
+def test_run_writes_metrics_checkpoint_and_graph(finished_run):
+    run_dir, proc = finished_run
+    rows = read_metrics(run_dir)
+    frames = [int(r["frames"]) for r in rows]
+    assert frames == sorted(set(frames)) and frames[-1] >= 2000
+    for column in ("fps", "rooms_discovered", "l1_states", "l1_options", "epsilon_mean"):
+        assert all(r[column] != "" for r in rows), column
+    assert any(r["eval_reward"] != "" for r in rows) and any(r["eval_reward"] == "" for r in rows)
+    assert any(r["loss"] != "" for r in rows)
+    assert int(rows[-1]["l1_states"]) >= 1 and int(rows[-1]["rooms_discovered"]) >= 1
+    assert (run_dir / "checkpoint.pt").stat().st_size > 0
+    assert (run_dir / "plots" / "abstract_graph.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert str(run_dir / "metrics.csv") in proc.stdout  # the summary says where things are
+
+
+@pytest.mark.parametrize("pattern", ["**/events.out.tfevents.*", "**/*.wandb"])
+def test_tensorboard_and_offline_wandb_write_their_files(finished_run, pattern):
+    run_dir, _ = finished_run
+    assert list(run_dir.glob(pattern)), sorted(p.name for p in run_dir.rglob("*"))
+
+
+def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):
+    run_dir, _ = finished_run
+    first = read_metrics(run_dir)
+    proc = daqn_train(*[o for o in SMALL if not o.startswith("total_frames")], "total_frames=3000",
+                      "resume=true", f"hydra.run.dir={run_dir}")
+    assert "resumed" in proc.stdout
+    rows = read_metrics(run_dir)
+    frames = [int(r["frames"]) for r in rows]
+    assert frames == sorted(set(frames)) and frames[-1] >= 3000
+    assert rows[: len(first)] == first  # earlier rows kept as they were
+    assert int(rows[len(first)]["frames"]) > int(first[-1]["frames"])
+
+
+def test_multirun_runs_each_job_in_its_own_directory(tmp_path):
+    sweep = tmp_path / "sweep"
+    daqn_train("-m", *SMALL, "total_frames=600", "seed=0,1", f"hydra.sweep.dir={sweep}")
+    runs = sorted(p.parent for p in sweep.rglob("metrics.csv"))
+    assert len(runs) == 2 and runs[0] != runs[1]
+
+
+def test_misspelt_key_fails_at_start_up_naming_it(tmp_path):
+    proc = daqn_train("agent.planner.n_explor=5", f"hydra.run.dir={tmp_path}", check=False)
+    assert proc.returncode != 0
+    assert "n_explor" in proc.stderr + proc.stdout
+
+
+def test_unknown_env_lists_the_choices(tmp_path):
+    proc = daqn_train("env=pong", f"hydra.run.dir={tmp_path}", check=False)
+    assert proc.returncode != 0
+    out = proc.stderr + proc.stdout
+    assert "four_rooms" in out and "toy_mr" in out
