@@ -30,8 +30,4 @@ hydra:
     dir: outputs/${env.name}/${agent.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.override_dirname}
-  job:
-    config:
-      override_dirname:
-        exclude_keys: [resume, hydra.run.dir, hydra.sweep.dir]
+    subdir: ${hydra.job.num}-${env.name}-${agent.name}-seed${seed}

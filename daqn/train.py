@@ -65,6 +65,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     env, eval_env = build_envs(cfg)
+    # Atari counts emulator frames (the paper's 50M); one agent step is frame_skip of them.
+    frames_per_step = int(cfg.env.get("frame_skip", 1))
     agent = instantiate(cfg.agent, env=env, device=device, seed=cfg.seed, _recursive_=False)
     logger = RunLogger(
         run_dir, columns=METRIC_COLUMNS, backends=tuple(cfg.logger.backends),
@@ -103,19 +105,20 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
 
     collector = agent.make_collector(
         env, frames_per_batch=cfg.collector.frames_per_batch,
-        total_frames=max(cfg.total_frames - frames, 0),
+        total_frames=max(math.ceil((cfg.total_frames - frames) / frames_per_step), 0),
     )
     bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", disable=not cfg.progress,
                dynamic_ncols=True, file=sys.stdout)
     losses, train_returns, row = [], [], {}
     try:
         for batch in collector:
-            frames += batch.numel()
+            frames += batch.numel() * frames_per_step
             tracker.update(batch)
             losses += agent.observe(batch)
             row = {}
             if frames >= next_eval:
-                eval_reward = agent.evaluate(eval_env, cfg.eval.frames, cfg.eval.epsilon)
+                eval_reward = agent.evaluate(eval_env, max(cfg.eval.frames // frames_per_step, 1),
+                                             cfg.eval.epsilon)
                 row["eval_reward"] = eval_reward
                 next_eval = next_multiple(frames, cfg.eval.every_frames)
             train_returns += tracker.drain_returns()
@@ -136,7 +139,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
             if frames >= next_ckpt:
                 save_checkpoint()
                 next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
-            bar.update(batch.numel())
+            bar.update(batch.numel() * frames_per_step)
             bar.set_postfix(rooms=len(tracker.rooms), eval=f"{eval_reward:.2f}", refresh=False)
             if cfg.stop_at_eval_reward is not None and eval_reward >= cfg.stop_at_eval_reward:
                 break

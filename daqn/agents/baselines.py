@@ -14,7 +14,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 
 from daqn.agents.common import (
-    DevicePolicy, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
+    DevicePolicy, action_spec, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
 )
 from daqn.agents.intrinsic import PseudoCountBonusTransform
 from daqn.agents.policy import make_policy
@@ -81,11 +81,11 @@ class DDQNAgent:
             env.append_transform(self.bonus)
             self.reward_key = ("next", self.bonus.total_key)
         q = make_q_module(make_trunk(observation_shape(env), network.hidden),
-                          int(env.action_spec.space.n), capacity=1).to(self.device)
+                          int(action_spec(env).space.n), capacity=1).to(self.device)
         self.q_module = q
         self.schedule = AnnealedEpsilon(epsilon_start, epsilon_end, epsilon_frames)
         self.eval_epsilon = eval_epsilon
-        greedy = DevicePolicy(make_policy(q, env.action_spec), self.device,
+        greedy = DevicePolicy(make_policy(q, action_spec(env)), self.device,
                               in_keys=["observation", "option", "epsilon"], out_keys=["action"])
         self.policy = TensorDictSequential(self.schedule, greedy)
         self.replay = make_replay(env, replay, learner.gamma, self.device, seed)

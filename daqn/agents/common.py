@@ -22,6 +22,11 @@ def observation_shape(env: EnvBase) -> tuple[int, ...]:
     return tuple(spec.shape[len(env.batch_size):])
 
 
+def action_spec(env: EnvBase):
+    """The action spec of ONE env (batched envs carry a batch dim in ``env.action_spec``)."""
+    return env.action_spec_unbatched if len(env.batch_size) else env.action_spec
+
+
 def frame_layout(obs_shape: tuple[int, ...]) -> tuple[tuple[int, ...], int]:
     """(shape of one stored frame, frames per observation) for the replay."""
     if obs_shape[-2:] == (PIXEL_SIZE, PIXEL_SIZE):

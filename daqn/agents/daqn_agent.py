@@ -11,7 +11,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from daqn.agents.common import (
-    DevicePolicy, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
+    DevicePolicy, action_spec, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
 )
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
@@ -71,17 +71,18 @@ class DAQNAgent:
             min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
         )
         self.replay = self.learner = None
+        self._epsilons: list[float] = []
         if l0 == "oracle":
             from daqn.planner.oracle import OracleL0
 
-            self.policy = OracleL0(env, num_actions=int(env.action_spec.space.n), seed=seed)
-            self.eval_policy_for = lambda eval_env: OracleL0(eval_env, num_actions=int(env.action_spec.space.n),
+            self.policy = OracleL0(env, num_actions=int(action_spec(env).space.n), seed=seed)
+            self.eval_policy_for = lambda eval_env: OracleL0(eval_env, num_actions=int(action_spec(env).space.n),
                                                              seed=seed + 1)
             return
         q = make_q_module(make_trunk(observation_shape(env), network.hidden),
-                          int(env.action_spec.space.n), capacity=network.head_capacity).to(self.device)
+                          int(action_spec(env).space.n), capacity=network.head_capacity).to(self.device)
         self.qnet = q.module
-        greedy = DevicePolicy(make_policy(q, env.action_spec), self.device,
+        greedy = DevicePolicy(make_policy(q, action_spec(env)), self.device,
                               in_keys=["observation", "option", "epsilon"], out_keys=["action"])
         allocate = HeadAllocator(self.planner, self.qnet)
         self.policy = _Sequence(allocate, greedy)
@@ -89,7 +90,6 @@ class DAQNAgent:
         self._eval_epsilon = EvalEpsilon(planner.min_epsilon)
         self.replay = make_replay(env, replay, learner.gamma, self.device, seed)
         self.learner = make_learner(q, learner, optim)
-        self._epsilons: list[float] = []
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:
