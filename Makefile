@@ -17,7 +17,7 @@ run: $(STAMP)
 	$(VENV)/bin/daqn-train $(ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS)
 
 bench-quick: $(STAMP)
 	$(PY) -m benchmarks.run --quick

@@ -127,7 +127,8 @@ class LoggerConfig:
     wandb_mode: str = "offline"
     every_frames: int = 5_000
     graph_every_frames: int = 100_000
-    video: bool = False
+    video: bool = False  # log a greedy evaluation video (GIF) after each evaluation
+    video_frames: int = 300
 
 
 # ------------------------------------------------------------------------- train

@@ -51,9 +51,20 @@ def build_envs(cfg: DictConfig):
     extra = {}
     if cfg.collector.num_envs > 1:
         extra = {"num_envs": cfg.collector.num_envs, "parallel": cfg.collector.parallel}
-    env = instantiate(cfg.env, seed=cfg.seed, **extra)
-    eval_env = instantiate(cfg.env, seed=cfg.seed + 1_000_003)
+    env = instantiate(cfg.env, seed=cfg.seed, _recursive_=False, **extra)
+    eval_env = instantiate(cfg.env, seed=cfg.seed + 1_000_003, _recursive_=False)
     return env, eval_env
+
+
+def record_video(agent, cfg: DictConfig, logger: RunLogger, frames: int) -> None:
+    """A short greedy evaluation rendered in colour (``render_mode="rgb_array"``), logged as a GIF."""
+    env = instantiate(cfg.env, seed=cfg.seed + 7, render_mode="rgb_array", _recursive_=False)
+    gym_env = env.base_env._env
+    images = []
+    agent.evaluate(env, cfg.logger.video_frames, cfg.eval.epsilon, on_step=lambda td: images.append(gym_env.render()))
+    env.close()
+    if images:
+        logger.log_video("eval_video", np.stack(images), frames)
 
 
 def next_multiple(frames: int, every: int) -> int:
@@ -120,6 +131,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                 eval_reward = agent.evaluate(eval_env, max(cfg.eval.frames // frames_per_step, 1),
                                              cfg.eval.epsilon)
                 row["eval_reward"] = eval_reward
+                if cfg.logger.video:
+                    record_video(agent, cfg, logger, frames)
                 next_eval = next_multiple(frames, cfg.eval.every_frames)
             train_returns += tracker.drain_returns()
             if row or frames >= next_log or frames >= cfg.total_frames:

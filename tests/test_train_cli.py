@@ -34,7 +34,8 @@ def read_metrics(run_dir: Path) -> list[dict]:
 def finished_run(tmp_path_factory):
     """One short run logging to every backend at once (the run the tests below inspect)."""
     run_dir = tmp_path_factory.mktemp("cli") / "run"
-    proc = daqn_train(*SMALL, "logger.backends=[csv,tensorboard,wandb]", f"hydra.run.dir={run_dir}")
+    proc = daqn_train(*SMALL, "logger.backends=[csv,tensorboard,wandb]", "logger.video=true",
+                      "logger.video_frames=40", f"hydra.run.dir={run_dir}")
     return run_dir, proc
 
 
@@ -51,6 +52,8 @@ def test_run_writes_metrics_checkpoint_and_graph(finished_run):
     assert (run_dir / "checkpoint.pt").stat().st_size > 0
     assert (run_dir / "plots" / "abstract_graph.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert str(run_dir / "metrics.csv") in proc.stdout  # the summary says where things are
+    gifs = list((run_dir / "videos").glob("eval_video_*.gif"))
+    assert gifs and all(g.read_bytes()[:6] == b"GIF89a" for g in gifs)
 
 
 @pytest.mark.parametrize("pattern", ["**/events.out.tfevents.*", "**/*.wandb"])

@@ -14,7 +14,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 
 from daqn.agents.common import (
-    DevicePolicy, action_spec, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
+    DevicePolicy, StepHook, action_spec, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
 )
 from daqn.agents.intrinsic import PseudoCountBonusTransform
 from daqn.agents.policy import make_policy
@@ -112,10 +112,11 @@ class DDQNAgent:
         out = self.learner.step(self.replay, batch.numel())
         return [out["loss"]] if out else []
 
-    def evaluate(self, env, frames: int, epsilon: float | None = None) -> float:
+    def evaluate(self, env, frames: int, epsilon: float | None = None, on_step=None) -> float:
         self.schedule.fixed = self.eval_epsilon if epsilon is None else epsilon
+        policy = self.policy if on_step is None else TensorDictSequential(StepHook(on_step), self.policy)
         try:
-            collector = Collector(env, self.policy, frames_per_batch=min(frames, 1000), total_frames=frames)
+            collector = Collector(env, policy, frames_per_batch=min(frames, 1000), total_frames=frames)
             result = mean_eval_return(collector)
             collector.shutdown()
         finally:

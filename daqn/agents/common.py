@@ -84,6 +84,21 @@ class DevicePolicy(TensorDictModuleBase):
         return tensordict
 
 
+class StepHook(TensorDictModuleBase):
+    """Calls ``hook(tensordict)`` before each action, e.g. to grab a rendered frame for a video."""
+
+    in_keys: list = []
+    out_keys: list = []
+
+    def __init__(self, hook):
+        super().__init__()
+        self.hook = hook
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.hook(tensordict)
+        return tensordict
+
+
 def finished_returns(batch: TensorDictBase, running: torch.Tensor) -> list[float]:
     """Env-reward returns of the episodes that end inside ``batch`` ([T] or [B, T])."""
     if batch.ndim == 1:

@@ -11,7 +11,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from daqn.agents.common import (
-    DevicePolicy, action_spec, make_learner, make_replay, make_trunk, mean_eval_return, observation_shape,
+    DevicePolicy, StepHook, action_spec, make_learner, make_replay, make_trunk, mean_eval_return,
+    observation_shape,
 )
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
@@ -106,11 +107,17 @@ class DAQNAgent:
         out = self.learner.step(self.replay, batch.numel())
         return [out["loss"]] if out else []
 
-    def evaluate(self, env, frames: int, epsilon: float = 0.01) -> float:
-        """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``."""
+    def evaluate(self, env, frames: int, epsilon: float = 0.01, on_step=None) -> float:
+        """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``.
+
+        ``on_step(tensordict)`` is called before every action (video recording).
+        """
         if self.learner is not None:
             self._eval_epsilon.epsilon = epsilon
-        collector = PlannerCollector(env, self.eval_policy_for(env), self.planner,
+        policy = self.eval_policy_for(env)
+        if on_step is not None:
+            policy = _Sequence(StepHook(on_step), policy)
+        collector = PlannerCollector(env, policy, self.planner,
                                      frames_per_batch=min(frames, 500), total_frames=frames,
                                      step_cap=self.step_cap, evaluate=True)
         return mean_eval_return(collector)

@@ -1,0 +1,51 @@
+"""Every agent through the real CLI on every domain family: a few thousand frames each."""
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_SILENT": "true"}
+
+
+def train(tmp_path, *overrides):
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "daqn.train", *overrides, "progress=false",
+                           f"hydra.run.dir={run_dir}"], cwd=REPO, env=ENV, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, f"{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+GRID = ["total_frames=3000", "eval.every_frames=1500", "eval.frames=500", "logger.every_frames=1000",
+        "agent.replay.capacity=5000", "agent.learner.learning_starts=500"]
+
+
+@pytest.mark.parametrize("agent", ["ddqn", "im"])
+@pytest.mark.parametrize("env", ["four_rooms", "toy_mr"])
+def test_baselines_run_on_the_grid_worlds(tmp_path, agent, env):
+    # max_steps keeps episodes short, so the episode-long "option" ends and learning starts
+    rows = train(tmp_path, f"agent={agent}", f"env={env}", "env.max_steps=300", *GRID)
+    assert int(rows[-1]["frames"]) >= 3000
+    assert any(r["eval_reward"] != "" for r in rows)
+    assert any(r["loss"] != "" for r in rows)
+    eps = [float(r["epsilon_mean"]) for r in rows]
+    assert eps == sorted(eps, reverse=True) and eps[0] < 1.0  # annealing from 1 toward 0.01
+    assert int(rows[-1]["rooms_discovered"]) >= 1
+
+
+@pytest.mark.parametrize("agent", ["daqn", "ddqn", "im"])
+def test_every_agent_runs_on_atari_montezuma(tmp_path, agent):
+    # 20k emulator frames = 5k agent steps; few updates keep the CPU cost of the CNN small
+    rows = train(tmp_path, f"agent={agent}", "env=montezuma", "total_frames=20000" if agent == "daqn"
+                 else "total_frames=4000", "env.max_episode_frames=2000", "eval.every_frames=4000",
+                 "eval.frames=400", "logger.every_frames=2000", "agent.replay.capacity=6000",
+                 "agent.learner.learning_starts=700", "agent.learner.update_every=64")
+    assert int(rows[-1]["frames"]) >= (20000 if agent == "daqn" else 4000)
+    assert int(rows[-1]["rooms_discovered"]) >= 1
+    if agent == "daqn":
+        assert int(rows[-1]["l1_states"]) >= 2  # the RAM abstraction moved during the run
