@@ -58,13 +58,14 @@ class DAQNAgent:
     """L1 R-Max planner + L0 multi-head DQN (or oracle skills), driven by ``daqn.train``."""
 
     def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
-                 network=None, replay=None, optim=None, learner=None, _target_: str | None = None):
+                 network=None, replay=None, optim=None, learner=None, step_cap: int | None = None,
+                 _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction
         self.spec = spec
-        self.step_cap = int(getattr(_option_signal(env), "step_cap", 500))
+        self.step_cap = int(step_cap if step_cap is not None else getattr(_option_signal(env), "step_cap", 500))
         self.planner = RMaxPlanner(
             spec.num_attributes, spec.num_predicates, m=planner.m, n_explore=planner.n_explore,
             rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
@@ -168,10 +169,15 @@ class _Sequence(TensorDictModuleBase):
 
 
 def _option_signal(env):
-    """The env's OptionSignalTransform (for its step cap), or None."""
+    """The env's OptionSignalTransform (for its step cap), or None (batched envs are not probed:
+    a ParallelEnv would forward the attribute lookup to its workers)."""
+    from torchrl.envs import TransformedEnv
+
     from daqn.abstraction.option_signal import OptionSignalTransform
 
-    transform = getattr(env, "transform", None)
+    if not isinstance(env, TransformedEnv):
+        return None
+    transform = env.transform
     for t in (transform if transform is not None and hasattr(transform, "__iter__") else [transform]):
         if isinstance(t, OptionSignalTransform):
             return t

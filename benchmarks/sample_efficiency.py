@@ -1,0 +1,179 @@
+"""Sample-efficiency runs of the paper (hours on CPU): launch ``daqn-train`` multiruns, then plot.
+
+Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``):
+
+* ``four_rooms``: DAQN, Double DQN and IM on Four Rooms, 0.5M frames (target: DAQN solves it
+  within 0.5M; the paper's baselines score 0).
+* ``toy_mr``: the project's Toy MR map, single life, 5M frames: DAQN, DAQN with the oracle L0
+  (``agent.l0=oracle``), Double DQN (``agent=ddqn``) and IM (``agent=im``).
+* ``toy_mr_original``: the same four agents on the original map
+  (``../shared/reference/original-daqn-maps/full_mr_map.txt`` + ``full_mr_map_abs.txt`` via
+  ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
+  implementation needed about 25M frames to find all 24 rooms).
+
+After the runs, ``daqn-plot`` draws evaluation reward and rooms discovered against frames
+(``<root>/<experiment>.png``) and :func:`summarise` writes ``<root>/<experiment>_summary.json``:
+per run, the first frame with ``eval_reward >= --solve-reward``, the final and best evaluation
+reward and the most rooms discovered.
+
+Usage::
+
+    .venv/bin/python -m benchmarks.sample_efficiency --dry-run            # print the commands
+    .venv/bin/python -m benchmarks.sample_efficiency four_rooms --seeds 0,1,2
+    .venv/bin/python -m benchmarks.sample_efficiency toy_mr_original --frames 5000000
+    .venv/bin/python -m benchmarks.sample_efficiency --summarise-only toy_mr   # re-plot, re-summarise
+    # pipeline smoke test (minutes): tiny budget, one seed, scratch root
+    .venv/bin/python -m benchmarks.sample_efficiency four_rooms --seeds 0 --frames 3000 \
+        --eval-every 1000 --eval-frames 500 --root /tmp/se_smoke
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+ORIGINAL_MAPS = REPO.parent / "shared" / "reference" / "original-daqn-maps"
+BIN = Path(sys.executable).parent
+
+#: (label, Hydra overrides) of the four agents compared on Toy MR
+TOY_MR_AGENTS = (
+    ("daqn", ("agent=daqn",)),
+    ("daqn_oracle", ("agent=daqn", "agent.l0=oracle", "agent.name=daqn_oracle")),
+    ("ddqn", ("agent=ddqn",)),
+    ("im", ("agent=im",)),
+)
+
+
+@dataclass
+class Experiment:
+    """One figure of the paper: an env, its agents, a frame budget and the paper's target."""
+
+    name: str
+    env_overrides: tuple[str, ...]
+    agents: tuple[tuple[str, tuple[str, ...]], ...]
+    frames: int
+    target: str
+    extra: tuple[str, ...] = field(default_factory=tuple)
+
+
+def experiments() -> dict[str, Experiment]:
+    original = (f"env.map_file={ORIGINAL_MAPS / 'full_mr_map.txt'}",
+                f"env.sector_file={ORIGINAL_MAPS / 'full_mr_map_abs.txt'}")
+    return {
+        "four_rooms": Experiment("four_rooms", ("env=four_rooms",),
+                                 tuple(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), 500_000,
+                                 "DAQN solved (eval reward 1) within 0.5M frames; DDQN and IM score 0"),
+        "toy_mr": Experiment("toy_mr", ("env=toy_mr", "env.lives=1"), TOY_MR_AGENTS, 5_000_000,
+                             "DAQN solves single-life Toy MR; DDQN and IM never leave the first room"),
+        "toy_mr_original": Experiment("toy_mr_original", ("env=toy_mr", "env.lives=1", *original),
+                                      TOY_MR_AGENTS, 5_000_000,
+                                      "solved within 5M frames (original DAQN: all 24 rooms in ~25M)"),
+    }
+
+
+def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
+             eval_every: int = 50_000, eval_frames: int = 10_000) -> list[list[str]]:
+    """The ``daqn-train -m`` command lines of ``exp``: one multirun per agent, seeds swept.
+
+    Example:
+        >>> cmd = commands(experiments()["four_rooms"], "0,1,2", Path("multirun/se"))[0]
+        >>> "seed=0,1,2" in cmd and "total_frames=500000" in cmd
+        True
+    """
+    if not seeds or any(not s.strip().isdigit() for s in seeds.split(",")):
+        raise ValueError(f"seeds must be comma-separated non-negative integers, got {seeds!r}")
+    frames = exp.frames if frames is None else int(frames)
+    out = []
+    for label, agent in exp.agents:
+        sweep = root / exp.name / label
+        out.append([
+            str(BIN / "daqn-train"), "-m", *exp.env_overrides, *agent, f"seed={seeds}",
+            f"total_frames={frames}", f"eval.every_frames={eval_every}", f"eval.frames={eval_frames}",
+            "progress=false", f"hydra.sweep.dir={sweep}", *exp.extra,
+        ])
+    return out
+
+
+def plot_command(exp: Experiment, root: Path) -> list[str]:
+    return [str(BIN / "daqn-plot"), str(root / exp.name), "--out", str(root / f"{exp.name}.png"),
+            "--partial"]
+
+
+def _float(cell: str) -> float:
+    try:
+        return float(cell)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def summarise_run(metrics_csv: Path, solve_reward: float = 1.0) -> dict:
+    """First frame with ``eval_reward >= solve_reward``, final/best eval reward, most rooms."""
+    frames_solved, last_eval, best_eval, rooms, frames = None, math.nan, math.nan, 0, 0
+    with open(metrics_csv, newline="") as f:
+        for row in csv.DictReader(f):
+            frames = int(_float(row.get("frames")) or 0)
+            reward = _float(row.get("eval_reward"))
+            if not math.isnan(reward):
+                last_eval = reward
+                best_eval = reward if math.isnan(best_eval) else max(best_eval, reward)
+                if frames_solved is None and reward >= solve_reward:
+                    frames_solved = frames
+            r = _float(row.get("rooms_discovered"))
+            if not math.isnan(r):
+                rooms = max(rooms, int(r))
+    return {"run": str(metrics_csv.parent), "frames": frames, "frames_to_solve": frames_solved,
+            "final_eval_reward": last_eval, "best_eval_reward": best_eval, "max_rooms_discovered": rooms}
+
+
+def summarise(exp: Experiment, root: Path, solve_reward: float = 1.0) -> dict:
+    """Per-agent list of :func:`summarise_run` over every ``metrics.csv`` of the experiment."""
+    out = {"experiment": exp.name, "target": exp.target, "solve_reward": solve_reward, "agents": {}}
+    for label, _ in exp.agents:
+        runs = sorted((root / exp.name / label).rglob("metrics.csv"))
+        out["agents"][label] = [summarise_run(p, solve_reward) for p in runs]
+    return out
+
+
+def main(argv=None) -> int:
+    names = list(experiments())
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("experiments", nargs="*", default=names, help=f"any of {', '.join(names)} (default all)")
+    parser.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    parser.add_argument("--frames", type=int, default=None, help="override each experiment's frame budget")
+    parser.add_argument("--root", default=str(REPO / "multirun" / "sample_efficiency"), help="output root")
+    parser.add_argument("--eval-every", type=int, default=50_000, help="frames between evaluations")
+    parser.add_argument("--eval-frames", type=int, default=10_000, help="frames per evaluation")
+    parser.add_argument("--solve-reward", type=float, default=1.0, help="eval reward that counts as solved")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    parser.add_argument("--summarise-only", action="store_true", help="skip training; plot and summarise")
+    args = parser.parse_args(argv)
+    table = experiments()
+    unknown = [e for e in args.experiments if e not in table]
+    if unknown:
+        parser.error(f"unknown experiments {unknown}; choose from {', '.join(names)}")
+    root = Path(args.root)
+    for name in args.experiments:
+        exp = table[name]
+        todo = [] if args.summarise_only else commands(exp, args.seeds, root, args.frames,
+                                                       args.eval_every, args.eval_frames)
+        for cmd in [*todo, plot_command(exp, root)]:
+            print(shlex.join(cmd), flush=True)
+            if not args.dry_run:
+                subprocess.run(cmd, check=cmd[0].endswith("daqn-train"), cwd=REPO)
+        if not args.dry_run:
+            summary = summarise(exp, root, args.solve_reward)
+            path = root / f"{exp.name}_summary.json"
+            path.write_text(json.dumps(summary, indent=2))
+            print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""Smoke tests of the benchmark suite on tiny sizes: each measure runs and returns its keys."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from benchmarks import run as suite
+from benchmarks.loop_fps import measure_loop_fps
+from benchmarks.sample_efficiency import commands, experiments, main as se_main, summarise_run
+from benchmarks.scaling import measure_memory, measure_num_envs_fps, rss_bytes
+
+# 600 frames: past the 500-step option cap, so the option replay holds finished options
+WARMUP = 600
+
+
+def test_loop_fps_runs_both_loops_at_the_same_update_ratio():
+    out = measure_loop_fps(round_frames=64, rounds=1, learning_starts=32, warmup_frames=WARMUP)
+    for key in ("loop_fps_ratio_daqn_over_dqn", "loop_fps_ratio_daqn_over_dqn_wall", "daqn_fps_cpu",
+                "dqn_fps_cpu", "daqn_fps_wall", "dqn_fps_wall", "timed_updates", "target"):
+        assert key in out
+    assert out["daqn_fps_cpu"] > 0 and out["dqn_fps_cpu"] > 0
+    assert out["loop_fps_ratio_daqn_over_dqn"] == pytest.approx(out["daqn_fps_cpu"] / out["dqn_fps_cpu"], rel=0.01)
+    # one update per 4 frames in both loops once warm: 64 timed frames -> 16 updates each
+    assert out["timed_updates"] == {"dqn": 16, "daqn": 16}
+    assert out["timed_frames_per_loop"] == 64
+
+
+def test_loop_fps_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="round_frames"):
+        measure_loop_fps(round_frames=4, rounds=1)
+
+
+def test_memory_reports_a_full_replay_and_planner_tables():
+    out = measure_memory(frames=WARMUP, capacity=256, learning_starts=32)
+    assert out["frames"] >= WARMUP
+    assert out["replay"] == {**out["replay"], "capacity": 256, "stored": 256, "full": True}
+    assert out["replay"]["bytes"] > 0
+    assert out["rss_mb"] > 0 and out["peak_rss_mb"] >= out["rss_mb"]
+    assert out["planner"]["states"] >= 1
+    assert out["updates"] > 0
+
+
+def test_num_envs_reports_each_config_as_rate_or_error():
+    out = measure_num_envs_fps(round_frames=32, rounds=1, learning_starts=32, warmup_frames=32, parallel=False)
+    assert out["fps"]["num_envs_1"] > 0
+    assert set(out["fps"]) | set(out["errors"]) == {"num_envs_1", "num_envs_2_serial"}
+    for name in out["fps"]:
+        if name != "num_envs_1":
+            assert out["ratio_over_num_envs_1"][name] > 0
+
+
+def test_rss_is_positive():
+    mem = rss_bytes()
+    assert mem["rss"] > 0 and mem["peak_rss"] >= mem["rss"]
+
+
+def test_suite_merges_sections_and_records_failures():
+    sizes = {"replay": {"num": 600, "chunk": 100}, "density": {"frames": 50}}
+    out = suite.run_suite(sections=["replay", "density"], sizes=sizes)
+    assert out["errors"] == {}
+    assert 0 < out["replay_bytes_per_transition"] < 56_448
+    assert out["replay_ratio_over_naive"] == pytest.approx(out["replay_bytes_per_transition"] / 56_448, rel=1e-3)
+    assert out["density_update_us"] > 0 and out["density_over_raw_ale_frame"] > 0
+    assert out["machine"]["nproc"] >= 1 and "date_utc" in out
+    broken = suite.run_suite(sections=["density"], sizes={"density": {"frames": 1}})
+    assert "frames must be >= 5" in broken["errors"]["density"]
+    with pytest.raises(ValueError, match="unknown sections"):
+        suite.run_suite(sections=["nope"])
+    json.dumps(out)  # the CLI prints this object as one line
+
+
+def test_sample_efficiency_commands_carry_the_overrides():
+    exp = experiments()
+    cmds = commands(exp["toy_mr_original"], "0,1,2", Path("/tmp/se"))
+    assert len(cmds) == 4
+    joined = [" ".join(c) for c in cmds]
+    assert all("env.map_file=" in j and "full_mr_map.txt" in j and "env.sector_file=" in j
+               and "full_mr_map_abs.txt" in j and "seed=0,1,2" in j and "env.lives=1" in j for j in joined)
+    assert any("agent.l0=oracle" in j for j in joined)
+    assert {c[c.index("-m") + 1 + len(exp["toy_mr_original"].env_overrides)] for c in cmds} == {
+        "agent=daqn", "agent=ddqn", "agent=im"}
+    four = commands(exp["four_rooms"], "0", Path("/tmp/se"))
+    assert all("total_frames=500000" in c and "env=four_rooms" in c for c in four)
+    assert [c for c in four if "agent=ddqn" in c] and [c for c in four if "agent=im" in c]
+    with pytest.raises(ValueError, match="seeds"):
+        commands(exp["four_rooms"], "0,x", Path("/tmp/se"))
+    assert se_main(["four_rooms", "--dry-run", "--root", "/tmp/se"]) == 0
+
+
+def test_summarise_run_finds_the_first_solving_frame(tmp_path):
+    csv_path = tmp_path / "metrics.csv"
+    csv_path.write_text("frames,eval_reward,rooms_discovered\n1000,,1\n2000,0.0,2\n3000,1.0,4\n4000,0.5,3\n")
+    out = summarise_run(csv_path)
+    assert out["frames_to_solve"] == 3000
+    assert out["best_eval_reward"] == 1.0 and out["final_eval_reward"] == 0.5
+    assert out["max_rooms_discovered"] == 4 and out["frames"] == 4000
