@@ -10,8 +10,9 @@ While an option runs from abstract state ``start`` towards ``goal``:
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
@@ -112,35 +113,82 @@ class OptionSignalTransform(Transform):
                 f"append an AbstractStateTransform before it."
             )
         start = tensordict.get(self.start_key, None)
+        goal = steps = None
         if start is None:  # no planner: explore option started at the current abstract state
             start = tensordict.get(self.abstract_key, nxt)
-            goal = torch.full_like(start, -1)
-            steps = torch.zeros(start.shape[:-1], dtype=torch.int64, device=start.device)
         else:
             goal = tensordict.get(self.goal_key, None)
-            if goal is None:
-                goal = torch.full_like(start, -1)
             steps = tensordict.get(self.steps_key, None)
-            if steps is None:
-                steps = torch.zeros(start.shape[:-1], dtype=torch.int64, device=start.device)
-        like = torch.zeros(nxt.shape[:-1] + (1,), dtype=torch.bool, device=nxt.device)
-        terminated = next_tensordict.get("terminated", like)
-        truncated = next_tensordict.get("truncated", like)
-        life_lost = like.clone()
+        terminated = next_tensordict.get("terminated", None)
+        truncated = next_tensordict.get("truncated", None)
+        life_lost = None
         if self.life_lost_key is not None:
-            ll = next_tensordict.get(self.life_lost_key, None)
-            if ll is not None:
-                life_lost |= _flag(ll, like)
+            life_lost = next_tensordict.get(self.life_lost_key, None)
+        lives = None
         if self.lives_key is not None:
             before, after = tensordict.get(self.lives_key, None), next_tensordict.get(self.lives_key, None)
             if before is not None and after is not None:
-                life_lost |= _flag(after < before, like)
-        reward, done, trunc = option_signal(start, goal, nxt, terminated, truncated, steps,
-                                            self.step_cap, life_lost)
-        next_tensordict.set(self.reward_key, reward)
-        next_tensordict.set(self.done_key, done)
-        next_tensordict.set(self.truncated_key, trunc)
+                lives = (before, after)
+        if nxt.device.type == "cpu" and start.device.type == "cpu":
+            out = self._signal_numpy(start, goal, nxt, terminated, truncated, steps, life_lost, lives)
+        else:
+            out = self._signal_torch(start, goal, nxt, terminated, truncated, steps, life_lost, lives)
+        for key, value in zip((self.reward_key, self.done_key, self.truncated_key), out):
+            if type(next_tensordict) is TensorDict and isinstance(key, str):
+                next_tensordict._set_str(key, value, inplace=False, validated=True)
+            else:
+                next_tensordict.set(key, value)
         return next_tensordict
+
+    def _signal_numpy(self, start, goal, nxt, terminated, truncated, steps, life_lost, lives):
+        """The option signal with numpy on CPU tensors: a few microseconds instead of ~20 torch ops."""
+        a_next, a_start = nxt.numpy(), start.numpy()
+        a_goal = None if goal is None else goal.numpy()
+        if a_start.shape != a_next.shape or (a_goal is not None and a_goal.shape != a_next.shape):
+            raise ValueError(
+                f"option_signal: start {tuple(a_start.shape)}, goal "
+                f"{None if a_goal is None else tuple(a_goal.shape)} and next_abstract "
+                f"{tuple(a_next.shape)} must have the same shape [*B, N]"
+            )
+        flag_shape = a_next.shape[:-1] + (1,)
+
+        def flag(x):  # like _flag: [*B] or [*B, 1] (or broadcastable) -> [*B, 1]
+            arr = np.asarray(x, bool)
+            if arr.shape == flag_shape:
+                return arr
+            if arr.ndim == len(flag_shape) - 1:
+                arr = arr[..., None]
+            return arr if arr.shape == flag_shape else np.broadcast_to(arr, flag_shape)
+
+        reached = np.zeros(flag_shape, bool) if a_goal is None else (a_next == a_goal).all(-1, keepdims=True)
+        done = (a_next != a_start).any(-1, keepdims=True)
+        if terminated is not None:
+            done |= flag(terminated.numpy())
+        if life_lost is not None:
+            done |= flag(life_lost.numpy())
+        if lives is not None:
+            done |= flag(lives[1].numpy() < lives[0].numpy())
+        steps_taken = 0 if steps is None else steps.numpy()
+        capped = flag(steps_taken + 1 >= self.step_cap)
+        if truncated is not None:
+            capped = capped | flag(truncated.numpy())
+        trunc = (capped | flag(truncated)) & ~done
+        return torch.from_numpy(reached.astype(np.float32)), torch.from_numpy(done), torch.from_numpy(trunc)
+
+    def _signal_torch(self, start, goal, nxt, terminated, truncated, steps, life_lost, lives):
+        if goal is None:
+            goal = torch.full_like(start, -1)
+        if steps is None:
+            steps = torch.zeros(start.shape[:-1], dtype=torch.int64, device=start.device)
+        like = torch.zeros(nxt.shape[:-1] + (1,), dtype=torch.bool, device=nxt.device)
+        terminated = like if terminated is None else terminated
+        truncated = like if truncated is None else truncated
+        lost = like.clone()
+        if life_lost is not None:
+            lost |= _flag(life_lost, like)
+        if lives is not None:
+            lost |= _flag(lives[1] < lives[0], like)
+        return option_signal(start, goal, nxt, terminated, truncated, steps, self.step_cap, lost)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         shape = tensordict_reset.batch_size + (1,)

@@ -3,13 +3,21 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
 from daqn.abstraction.projection import checked_projection
 
 __all__ = ["AbstractStateTransform"]
+
+
+def _fast_set(td: TensorDictBase, key, value: torch.Tensor) -> None:
+    """``td.set`` without re-validating a tensor we built with the right shape and device."""
+    if type(td) is TensorDict and isinstance(key, str):
+        td._set_str(key, value, inplace=False, validated=True)
+    else:
+        td.set(key, value)
 
 
 class AbstractStateTransform(Transform):
@@ -56,27 +64,36 @@ class AbstractStateTransform(Transform):
         return self.projection.spec
 
     def _project_batch(self, td: TensorDictBase) -> TensorDictBase:
-        missing = [k for k in self.in_keys if k not in td.keys(True)]
-        if missing:
-            raise KeyError(
-                f"AbstractStateTransform: true-state keys {missing} not found in the tensordict "
-                f"(keys: {sorted(map(str, td.keys()))}). Install an info reader for "
-                f"{list(self.in_keys)} on the base env."
-            )
+        values = {}
+        for k in self.in_keys:
+            v = td.get(k, None)
+            if v is None:
+                missing = [k for k in self.in_keys if td.get(k, None) is None]
+                raise KeyError(
+                    f"AbstractStateTransform: true-state keys {missing} not found in the tensordict "
+                    f"(keys: {sorted(map(str, td.keys()))}). Install an info reader for "
+                    f"{list(self.in_keys)} on the base env."
+                )
+            values[k] = v.detach().cpu().numpy()
         batch = td.batch_size
-        values = {k: td.get(k).detach().cpu().numpy() for k in self.in_keys}
-        n = int(np.prod(batch)) if len(batch) else 1
-        flat = {k: v.reshape((n,) + v.shape[len(batch):]) for k, v in values.items()}
         spec = self.projection.spec
-        abstract = np.empty((n, spec.num_attributes), dtype=np.int64)
-        preds = np.empty((n, spec.num_predicates), dtype=bool)
-        for i in range(n):
-            abstract[i], preds[i] = checked_projection(self.projection, {k: v[i] for k, v in flat.items()})
+        if not batch:  # the common single-env step: no batch loop, no reshapes
+            abstract, preds = checked_projection(self.projection, values)
+            abstract, preds = torch.from_numpy(abstract), torch.from_numpy(preds)
+        else:
+            n = int(np.prod(batch))
+            flat = {k: v.reshape((n,) + v.shape[len(batch):]) for k, v in values.items()}
+            abstract = np.empty((n, spec.num_attributes), dtype=np.int64)
+            preds = np.empty((n, spec.num_predicates), dtype=bool)
+            for i in range(n):
+                abstract[i], preds[i] = checked_projection(self.projection, {k: v[i] for k, v in flat.items()})
+            abstract = torch.from_numpy(abstract.reshape(*batch, spec.num_attributes))
+            preds = torch.from_numpy(preds.reshape(*batch, spec.num_predicates))
         device = td.device
-        td.set(self.abstract_key,
-               torch.as_tensor(abstract.reshape(*batch, spec.num_attributes), device=device))
-        td.set(self.predicates_key,
-               torch.as_tensor(preds.reshape(*batch, spec.num_predicates), device=device))
+        if device is not None and device.type != "cpu":
+            abstract, preds = abstract.to(device), preds.to(device)
+        _fast_set(td, self.abstract_key, abstract)
+        _fast_set(td, self.predicates_key, preds)
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

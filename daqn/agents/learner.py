@@ -37,6 +37,24 @@ def make_optimizer(params: Iterable, name: str = "rmsprop", lr: float = 2.5e-4, 
     return cls(params, lr=lr, **{**defaults, **kw})
 
 
+def _head_parameters(loss_module, optimizer) -> list:
+    """``(parameter, net)`` for the stacked head parameters the optimizer can step row-wise.
+
+    Only for optimizers whose update of a zero-gradient, zero-state row is exactly zero:
+    :class:`CenteredRMSprop`, and ``Adam`` / ``RMSprop`` without weight decay.
+    """
+    exact = isinstance(optimizer, CenteredRMSprop) or (
+        type(optimizer) in (torch.optim.Adam, torch.optim.RMSprop)
+        and all(g.get("weight_decay", 0) == 0 and not g.get("maximize", False) for g in optimizer.param_groups)
+    )
+    network = getattr(loss_module, "value_network", None)
+    if not exact or network is None:
+        return []
+    in_optimizer = {id(p) for group in optimizer.param_groups for p in group["params"]}
+    return [(p, net) for net in find_multihead_nets(network)
+            for p in (net.head_weight, net.head_bias) if id(p) in in_optimizer]
+
+
 class DQNLearner:
     """Runs the L0 gradient updates as frames arrive.
 
@@ -79,6 +97,7 @@ class DQNLearner:
         self.grad_clip = grad_clip
         self.target_updater = HardUpdate(loss_module, value_network_update_interval=1)
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        self._head_params = _head_parameters(loss_module, optimizer)
         self.frames = 0
         self.num_updates = 0
         self.num_target_updates = 0
@@ -135,10 +154,10 @@ class DQNLearner:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if self.grad_clip:
-                grad_norm = float(torch.nn.utils.clip_grad_norm_(self._params, self.grad_clip))
+                grad_norm = self._clip_gradients()
             else:
                 grad_norm = math.sqrt(sum(float(p.grad.pow(2).sum()) for p in self._params if p.grad is not None))
-            self.optimizer.step()
+            self._optimizer_step()
             self.num_updates += 1
             priority_key = getattr(self.loss_module.tensor_keys, "priority", None)
             if hasattr(replay, "update_tensordict_priority") and priority_key in batch.keys(True):
@@ -149,6 +168,50 @@ class DQNLearner:
         stats = {k: v / num for k, v in totals.items()}
         stats["updates"] = num
         return stats
+
+    def _clip_gradients(self) -> float:
+        """``clip_grad_norm_`` that skips its multiply by 1.0 when the norm is under the limit.
+
+        Same total norm (over all gradients) and bit-identical gradients; saves one pass over
+        every gradient in the common unclipped case.
+        """
+        grads = [p.grad for p in self._params if p.grad is not None]
+        total = torch.nn.utils.get_total_norm(grads, 2.0)
+        if bool(self.grad_clip / (total + 1e-6) < 1.0):  # torch's clip_coef, in its dtype
+            torch.nn.utils.clip_grads_with_norm_(self._params, self.grad_clip, total)
+        return float(total)
+
+    def _optimizer_step(self) -> None:
+        """``optimizer.step()`` over only the option heads in use (rows ``0 .. num_heads-1``).
+
+        Why: the stacked head parameters hold ``head_capacity`` (300) heads, most not yet
+        discovered, and the elementwise optimizer update over all of them was ~40% of an update.
+        Unused heads are never selected, so their gradient and optimizer state are exactly zero
+        and the optimizers listed in :func:`_head_parameters` leave them unchanged: updating the
+        first ``num_heads`` rows gives bit-identical parameters and state. The parameters, their
+        gradients and state are narrowed to views for the step and restored after it.
+        """
+        narrowed = []
+        for param, net in self._head_params:
+            state = self.optimizer.state.get(param)
+            rows = net.num_heads
+            if not state or param.grad is None or rows >= param.shape[0]:
+                continue  # first step (lazy state init) or every head in use: plain step
+            full_state = {k: v for k, v in state.items() if torch.is_tensor(v) and v.shape == param.shape}
+            narrowed.append((param, rows, param.data, param.grad, state, full_state))
+        try:
+            with torch.no_grad():
+                for param, rows, data, grad, state, full_state in narrowed:
+                    param.data = data[:rows]
+                    param.grad = grad[:rows]
+                    for k, v in full_state.items():
+                        state[k] = v[:rows]
+            self.optimizer.step()
+        finally:
+            for param, _, data, grad, state, full_state in narrowed:
+                param.data = data
+                param.grad = grad
+                state.update(full_state)
 
     def state_dict(self) -> dict:
         """Everything needed to resume: loss (online + target params), optimizer, counters."""

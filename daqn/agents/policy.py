@@ -8,7 +8,7 @@ success rate, at least 0.01; explore options use 1.0), so epsilon is read per sa
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.data import Categorical, Composite, TensorSpec
@@ -78,11 +78,12 @@ class OptionEpsilonGreedy(TensorDictModuleBase):
                     f"OptionEpsilonGreedy: epsilon shape {tuple(epsilon.shape)} does not match the "
                     f"action shape {tuple(action.shape)}"
                 )
-        if epsilon.numel() and (epsilon.min() < 0 or epsilon.max() > 1):
-            raise ValueError(
-                f"OptionEpsilonGreedy: epsilon must lie in [0, 1], got values in "
-                f"[{float(epsilon.min())}, {float(epsilon.max())}]"
-            )
+        if epsilon.numel():
+            low, high = (float(v) for v in torch.aminmax(epsilon))  # one reduction, not min() + max()
+            if not (0.0 <= low and high <= 1.0):  # also rejects NaN
+                raise ValueError(
+                    f"OptionEpsilonGreedy: epsilon must lie in [0, 1], got values in [{low}, {high}]"
+                )
         draw = torch.rand(action.shape, generator=self.generator).to(action.device)
         random_action = torch.randint(
             0, self.num_actions, action.shape, generator=self.generator, dtype=action.dtype
@@ -92,12 +93,67 @@ class OptionEpsilonGreedy(TensorDictModuleBase):
         return tensordict
 
 
+def _is_standard_layout(modules) -> bool:
+    """True for ``(TensorDictModule(MultiHeadQNet), QValueModule, OptionEpsilonGreedy)`` as ``make_policy`` builds."""
+    from daqn.agents.qnet import MultiHeadQNet
+
+    if len(modules) != 3:
+        return False
+    q_module, greedy, explore = modules
+    return (type(q_module) is TensorDictModule and isinstance(q_module.module, MultiHeadQNet)
+            and len(q_module.in_keys) == 2 and len(q_module.out_keys) == 1
+            and type(greedy) is QValueModule and greedy.action_mask_key is None
+            and greedy.action_space == "categorical" and len(greedy.out_keys) == 3
+            and greedy.out_keys[1] == q_module.out_keys[0] and isinstance(explore, OptionEpsilonGreedy)
+            and explore.action_key == greedy.out_keys[0])
+
+
+class OptionGreedyPolicy(TensorDictSequential):
+    """``TensorDictSequential(q_module, QValueModule, OptionEpsilonGreedy)`` with a direct acting path.
+
+    Why: the policy runs once per env step with a batch of one, where the key bookkeeping of
+    the three TensorDict modules costs more than the Q network itself. For a plain ``TensorDict``
+    input (no ``tensordict_out``, no action mask, categorical actions, a ``MultiHeadQNet``) the
+    forward calls the network, takes the argmax and the chosen value like ``QValueModule`` and
+    runs the epsilon-greedy step: the same numbers and keys. Anything else takes the
+    ``TensorDictSequential`` path.
+    """
+
+    def _direct_path_ok(self, tensordict) -> bool:
+        if type(tensordict) is not TensorDict or self.inplace is False or self._select_before_return:
+            return False
+        modules = tuple(self.module)
+        if any(m._forward_hooks or m._forward_pre_hooks for m in (self, *modules)):
+            return False
+        key = tuple(map(id, modules))
+        cached = self.__dict__.get("_direct_layout")
+        if cached is None or cached[0] != key:  # the module structure is checked once
+            cached = (key, _is_standard_layout(modules))
+            self.__dict__["_direct_layout"] = cached
+        return cached[1]
+
+    def forward(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs):
+        if tensordict_out is not None or kwargs or not self._direct_path_ok(tensordict):
+            return super().forward(tensordict, tensordict_out, **kwargs)
+        q_module, greedy, explore = self.module
+        obs = tensordict.get(q_module.in_keys[0], None)
+        option = tensordict.get(q_module.in_keys[1], None)
+        if obs is None or option is None:  # let the TensorDict modules raise their usual error
+            return super().forward(tensordict)
+        action_value = q_module.module(obs, option)
+        action = torch.argmax(action_value, dim=-1).to(torch.long)
+        chosen = action_value.gather(-1, action.unsqueeze(-1))
+        action_key, value_key, chosen_key = greedy.out_keys
+        tensordict.update({action_key: action, value_key: action_value, chosen_key: chosen})
+        return explore(tensordict)
+
+
 def make_policy(
     q_module: TensorDictModule,
     action_spec: TensorSpec,
     epsilon_key: NestedKey = "epsilon",
     generator: torch.Generator | None = None,
-) -> TensorDictSequential:
+) -> OptionGreedyPolicy:
     """Q module -> greedy action (``QValueModule``) -> per-sample epsilon-greedy.
 
     Reads ``observation``, ``option``, ``epsilon``; writes ``action_value``, ``action`` (int64
@@ -109,4 +165,4 @@ def make_policy(
     """
     greedy = QValueModule(spec=action_spec, action_value_key="action_value")
     explore = OptionEpsilonGreedy(action_spec, epsilon_key=epsilon_key, generator=generator)
-    return TensorDictSequential(q_module, greedy, explore)
+    return OptionGreedyPolicy(q_module, greedy, explore)

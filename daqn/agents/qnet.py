@@ -182,7 +182,8 @@ class MultiHeadQNet(nn.Module):
                 )
         flat_option = option.reshape(-1).long()
         if flat_option.numel():
-            low, high = int(flat_option.min()), int(flat_option.max())
+            # one small reduction (CPU sync) instead of separate min() and max() calls
+            low, high = (int(v) for v in torch.aminmax(flat_option))
             if low < 0 or high >= self.num_heads:
                 limit = "capacity (agent.network.head_capacity)" if high >= self.capacity else "num_heads"
                 raise IndexError(
@@ -192,7 +193,8 @@ class MultiHeadQNet(nn.Module):
                 )
         flat_features = features.reshape(-1, self.feature_dim)
         weight = self.head_weight[flat_option]  # [N, A, F]
-        q = torch.einsum("naf,nf->na", weight, flat_features) + self.head_bias[flat_option]
+        # bmm: same numbers as einsum("naf,nf->na"), without einsum's parsing (~2x faster for one sample)
+        q = torch.bmm(weight, flat_features.unsqueeze(-1)).squeeze(-1) + self.head_bias[flat_option]
         return q.reshape(*batch_shape, self.num_actions)
 
     def get_extra_state(self) -> dict:

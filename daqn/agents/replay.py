@@ -316,18 +316,32 @@ class OptionReplayBuffer:
         bs = self.batch_size if batch_size is None else int(batch_size)
         if len(self) == 0:
             raise RuntimeError("OptionReplayBuffer.sample: no committed transitions yet")
-        meta = self._rb.sample(bs)
+        meta = self._draw(bs)
         chains = self._chains(meta)
         for _ in range(_MAX_REDRAWS):
             bad = (~self._frames.valid(chains)).nonzero().squeeze(-1)
             if bad.numel() == 0:
                 break
-            redraw = self._rb.sample(bad.numel())
+            redraw = self._draw(bad.numel())
             meta[bad] = redraw
             chains[bad] = self._chains(redraw)
         else:  # rare (tiny frame ring): draw only among the transitions that are still intact
             meta, chains = self._sample_intact(bs)
         return self._assemble(meta, chains)
+
+    def _draw(self, n: int) -> TensorDictBase:
+        """``self._rb.sample(n)`` without its locks and transform plumbing (~1/3 of its time).
+
+        Same sampler call on the same generator and the same storage rows, so the same draws.
+        """
+        rb = self._rb
+        if (len(rb._transform) or getattr(rb, "_sample_unit", None) is not None
+                or getattr(rb._writer, "tracks_generations", False)):
+            return rb.sample(n)
+        index, _ = rb._sampler.sample(rb._storage, n)
+        meta = rb._storage.get(index)
+        meta.set("index", index)
+        return meta
 
     def _sample_intact(self, bs: int) -> tuple[TensorDictBase, torch.Tensor]:
         stored = self._rb.storage[: len(self)]

@@ -9,10 +9,12 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+import math
 from typing import Mapping
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 from torchrl.data import Unbounded
 from torchrl.envs import EnvBase, ParallelEnv, RenameTransform, SerialEnv, TransformedEnv
 from torchrl.envs.gym_like import default_info_dict_reader
@@ -30,12 +32,41 @@ GRID_KWARGS = ("map_file", "sector_file", "obs_mode", "lives", "max_steps", "rep
 
 
 class TrueStateInfoReader(default_info_dict_reader):
-    """``default_info_dict_reader`` that accepts python ints/bools in ``info`` (casts to numpy)."""
+    """``default_info_dict_reader`` for true-state keys: accepts python ints/bools in ``info``.
+
+    Why not the parent's ``__call__``: it runs ``TensorDict.set`` with full validation per key,
+    ~40% of a grid-world step. Here each value is cast once to its spec's dtype and shape (a
+    wrong size still raises ``ValueError`` naming the key) and set without re-validation.
+    A key missing from ``info`` is filled with the spec's zero, as in the parent.
+    """
+
+    def __init__(self, keys, spec):
+        super().__init__(keys, spec=spec)
+        self._layout = {key: (self.info_spec[key].dtype, tuple(self.info_spec[key].shape)) for key in self.keys}
 
     def __call__(self, info_dict, tensordict):
-        if isinstance(info_dict, Mapping) and self.keys is not None:
-            info_dict = {k: np.array(v) for k, v in info_dict.items() if k in self.keys}
-        return super().__call__(info_dict, tensordict)
+        device = tensordict.device
+        if (not isinstance(info_dict, Mapping) or type(tensordict) is not TensorDict or tensordict.batch_size
+                or (device is not None and device.type != "cpu")):
+            if isinstance(info_dict, Mapping):
+                info_dict = {k: np.array(v) for k, v in info_dict.items() if k in self._layout}
+            return super().__call__(info_dict, tensordict)
+        for key, (dtype, shape) in self._layout.items():
+            value = info_dict.get(key)
+            if value is None:
+                tensor = self.info_spec[key].zero()
+            else:
+                # copy arrays: an env may hand out cached arrays, and tensors share numpy memory
+                tensor = torch.tensor(value, dtype=dtype)
+                if tensor.shape != shape:
+                    if tensor.numel() != math.prod(shape):
+                        raise ValueError(
+                            f"TrueStateInfoReader: info[{key!r}] has shape {tuple(tensor.shape)}, "
+                            f"its spec expects {shape}"
+                        )
+                    tensor = tensor.reshape(shape)
+            tensordict._set_str(key, tensor, inplace=False, validated=True)
+        return tensordict
 
 
 def _import(path: str):

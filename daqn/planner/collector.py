@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
 from daqn.planner.planner import EXPLORE, OptionChoice, RMaxPlanner
 
@@ -73,6 +73,7 @@ class PlannerCollector:
         self._steps = np.zeros(self.num_envs, np.int64)
         self._option_reward = np.zeros(self.num_envs)
         self._episode_reward = np.zeros(self.num_envs)
+        self._option_cache = None  # (device, {key: tensor}) of the running options
 
     # --------------------------------------------------------------- helpers
     def _flat(self, td: TensorDictBase, key, trailing: int) -> np.ndarray:
@@ -80,29 +81,49 @@ class PlannerCollector:
         return td.get(key).reshape(self.num_envs, trailing).cpu().numpy()
 
     def _flag(self, td: TensorDictBase, key) -> np.ndarray:
-        if key not in td.keys(include_nested=True):
+        value = td.get(key, None)
+        if value is None:
             return np.zeros(self.num_envs, bool)
-        return td.get(key).reshape(self.num_envs, -1).any(-1).cpu().numpy()
+        return value.reshape(self.num_envs, -1).cpu().numpy().any(-1)
+
+    def _option_tensors(self, device) -> dict:
+        """The running options' keys as tensors, rebuilt only after an option starts.
+
+        Reusing the same tensors across the steps of an option is safe: nothing writes them in
+        place and ``torch.stack`` copies them into the batch.
+        """
+        if self._option_cache is None or self._option_cache[0] != device:
+            n = self.planner.config["num_attributes"]
+            ch, shape = self._choices, self.batch_shape
+            values = {
+                "option": torch.tensor([c.head for c in ch], dtype=torch.int64).reshape(shape),
+                "option_start": torch.from_numpy(np.stack([c.start for c in ch]).astype(np.int64)).reshape(*shape, n),
+                "option_goal": torch.from_numpy(np.stack([c.goal for c in ch]).astype(np.int64)).reshape(*shape, n),
+                "epsilon": torch.tensor([c.epsilon for c in ch], dtype=torch.float32).reshape(shape),
+                "option_eval": torch.tensor([c.evaluation for c in ch], dtype=torch.bool).reshape(shape),
+            }
+            if device is not None:
+                values = {k: v.to(device) for k, v in values.items()}
+            self._option_cache = (device, values)
+        return self._option_cache[1]
 
     def _write_option_keys(self, td: TensorDictBase) -> None:
         """Write the running options of every env into the root ``td`` before the policy acts."""
-        n = self.planner.config["num_attributes"]
-        ch = self._choices
-        shape = self.batch_shape
         dev = td.device
-        td.set("option", torch.tensor([c.head for c in ch], dtype=torch.int64, device=dev).reshape(shape))
-        td.set("option_start", torch.tensor(np.stack([c.start for c in ch]), dtype=torch.int64,
-                                            device=dev).reshape(*shape, n))
-        td.set("option_goal", torch.tensor(np.stack([c.goal for c in ch]), dtype=torch.int64,
-                                           device=dev).reshape(*shape, n))
-        td.set("option_steps", torch.tensor(self._steps, dtype=torch.int64, device=dev).reshape(shape))
-        td.set("epsilon", torch.tensor([c.epsilon for c in ch], dtype=torch.float32, device=dev).reshape(shape))
-        td.set("option_eval", torch.tensor([c.evaluation for c in ch], dtype=torch.bool, device=dev).reshape(shape))
+        values = dict(self._option_tensors(dev))
+        steps = torch.from_numpy(self._steps.copy()).reshape(self.batch_shape)
+        values["option_steps"] = steps if dev is None else steps.to(dev)
+        if type(td) is TensorDict and td.batch_size == self.batch_shape:
+            for key, value in values.items():  # shapes and device are right by construction
+                td._set_str(key, value, inplace=False, validated=True)
+        else:
+            td.update(values)
 
     def _start_option(self, b: int, abstract: np.ndarray, predicates: np.ndarray) -> None:
         self._choices[b] = self.planner.choose(abstract, predicates, evaluate=self.evaluate)
         self._steps[b] = 0
         self._option_reward[b] = 0.0
+        self._option_cache = None
 
     def _start(self) -> None:
         if self._td is None or self.reset_at_start and self._collected == 0:
@@ -120,15 +141,15 @@ class PlannerCollector:
         td = self._td
         for _ in range(self.steps_per_batch):
             self._write_option_keys(td)
-            td = self.policy(td)
+            with torch.no_grad():  # acting needs no autograd graph (~2x faster Q net forward)
+                td = self.policy(td)
             transition, td = self.env.step_and_maybe_reset(td)
             steps.append(transition)
-            reward = self._flat(transition, ("next", "reward"), 1)[:, 0]
-            done = self._flag(transition, ("next", "done"))
-            terminated = self._flag(transition, ("next", "terminated")) if \
-                ("next", "terminated") in transition.keys(include_nested=True) else done
-            ended = (self._flag(transition, ("next", "option_done"))
-                     | self._flag(transition, ("next", "option_truncated")) | done)
+            nxt = transition.get("next")
+            reward = self._flat(nxt, "reward", 1)[:, 0]
+            done = self._flag(nxt, "done")
+            terminated = self._flag(nxt, "terminated") if nxt.get("terminated", None) is not None else done
+            ended = self._flag(nxt, "option_done") | self._flag(nxt, "option_truncated") | done
             self._option_reward += reward
             self._episode_reward += reward
             self._steps += 1
@@ -189,3 +210,4 @@ class PlannerCollector:
         self.option_successes = sd.get("option_successes", 0)
         self.planner.load_state_dict(sd["planner"])
         self._td, self._choices = None, [None] * self.num_envs  # restart options on a fresh reset
+        self._option_cache = None
