@@ -5,6 +5,8 @@ defaults:
   - env: four_rooms
   - agent: daqn
   - logger: csv
+  # per (env, agent) settings, when such a file exists: conf/tuning/four_rooms_daqn.yaml
+  - optional tuning: ${env}_${agent}
   - _self_
 
 seed: 0

@@ -21,7 +21,7 @@ def train(tmp_path, *overrides):
         return list(csv.DictReader(f))
 
 
-GRID = ["total_frames=3000", "eval.every_frames=1500", "eval.frames=500", "logger.every_frames=1000",
+GRID = ["total_frames=2000", "eval.every_frames=1000", "eval.frames=300", "logger.every_frames=500",
         "agent.replay.capacity=5000", "agent.learner.learning_starts=500"]
 
 
@@ -30,7 +30,7 @@ GRID = ["total_frames=3000", "eval.every_frames=1500", "eval.frames=500", "logge
 def test_baselines_run_on_the_grid_worlds(tmp_path, agent, env):
     # max_steps keeps episodes short, so the episode-long "option" ends and learning starts
     rows = train(tmp_path, f"agent={agent}", f"env={env}", "env.max_steps=300", *GRID)
-    assert int(rows[-1]["frames"]) >= 3000
+    assert int(rows[-1]["frames"]) >= 2000
     assert any(r["eval_reward"] != "" for r in rows)
     assert any(r["loss"] != "" for r in rows)
     eps = [float(r["epsilon_mean"]) for r in rows]

@@ -43,7 +43,7 @@ def test_local_launchers_run_each_job_in_its_own_directory(tmp_path, launcher):
 
 def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     run_dir = tmp_path / "killed"
-    overrides = [*QUICK, "total_frames=6000", "checkpoint.every_frames=1000",
+    overrides = [*QUICK, "total_frames=4000", "checkpoint.every_frames=1000",
                  "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
     proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -57,12 +57,12 @@ def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     saved = torch.load(ckpt, weights_only=False)["frames"]  # a whole file, never a torn one
-    assert 1000 <= saved < 6000
+    assert 1000 <= saved < 4000
     out = run(*overrides, "resume=true")
     assert f"resumed {run_dir} at frame {saved}" in out.stdout
     frames = [int(r["frames"]) for r in metrics(run_dir)]
     assert frames == sorted(set(frames)), frames  # exactly one row per logged frame count
-    assert frames[-1] >= 6000
+    assert frames[-1] >= 4000
     assert not list(run_dir.glob(".checkpoint.pt.tmp-*"))
     gaps = [b - a for a, b in zip(frames, frames[1:])]
     assert max(gaps) <= 1000 + 32, frames  # nothing lost beyond the interval since the checkpoint

@@ -1,0 +1,15 @@
+# @package _global_
+# Picked automatically for env=four_rooms agent=daqn (the default job), sized for 2 CPU cores.
+# The paper's constants are m = N_explore = 100, RMSProp lr 2.5e-4, a target copy every 30k steps:
+# `daqn-train ~tuning` drops this file and runs exactly those.
+agent:
+  planner:
+    m: 20          # tries before an option is known (paper: 100)
+    n_explore: 50  # executions before a state's explore option retires (paper: 100)
+  optim:
+    lr: 1.0e-3
+  learner:
+    learning_starts: 2000
+    target_update_every: 2000
+  replay:
+    capacity: 200000
