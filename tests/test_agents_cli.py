@@ -1,24 +1,17 @@
 """Every agent through the real CLI on every domain family: a few thousand frames each."""
-import csv
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_SILENT": "true"}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli import daqn_train, read_metrics  # noqa: E402
 
 
 def train(tmp_path, *overrides):
     run_dir = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "daqn.train", *overrides, "progress=false",
-                           f"hydra.run.dir={run_dir}"], cwd=REPO, env=ENV, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, f"{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
-    with open(run_dir / "metrics.csv") as f:
-        return list(csv.DictReader(f))
+    daqn_train(*overrides, "progress=false", f"hydra.run.dir={run_dir}")
+    return read_metrics(run_dir)
 
 
 GRID = ["total_frames=2000", "eval.every_frames=1000", "eval.frames=300", "logger.every_frames=500",

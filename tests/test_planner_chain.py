@@ -92,7 +92,7 @@ def test_explore_kept_when_state_has_no_other_option():
 
 
 def test_options_without_predicates_are_shared_across_key_states():
-    planner, rng = make(), np.random.default_rng(2)
+    planner = make()
     no_key, with_key = (0, 0, 0, 0), (0, 1, 1, 0)
     planner.observe_state(no_key, predicates(no_key))
     for _ in range(3):  # learn move-right 0 -> 1 without the key
@@ -134,7 +134,7 @@ def _two_option_state(m=2):
     a, b, c = (0, 0, 0, 0), (1, 0, 0, 0), (0, 1, 0, 0)
     for end in (b, c):  # explore discovers both options, then retires
         planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, end, predicates(end), False)
-    o_b = planner.model.find_option(diff := ((0, 0, 1),), predicates(a))
+    o_b = planner.model.find_option(((0, 0, 1),), predicates(a))
     o_c = planner.model.find_option(((1, 0, 1),), predicates(a))
     for _ in range(m):
         planner.record(planner.choice_for(a, predicates(a), o_b), 0.0, b, predicates(b), False)

@@ -1,6 +1,4 @@
 """Scale-out and robustness through the real CLI: launchers, SIGKILL + resume, determinism, NaN."""
-import csv
-import os
 import signal
 import subprocess
 import sys
@@ -10,32 +8,16 @@ from pathlib import Path
 import pytest
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_SILENT": "true"}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli import ENV, REPO, daqn_train, read_metrics, train_cmd  # noqa: E402
+
 QUICK = ["eval.every_frames=1000", "eval.frames=200", "logger.every_frames=500",
          "agent.replay.capacity=5000", "progress=false"]
 
 
-def train_cmd(*overrides):
-    return [sys.executable, "-m", "daqn.train", *overrides]
-
-
-def run(*overrides, check=True):
-    proc = subprocess.run(train_cmd(*overrides), cwd=REPO, env=ENV, capture_output=True, text=True,
-                          timeout=300)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"daqn-train failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    return proc
-
-
-def metrics(run_dir: Path) -> list[dict]:
-    with open(run_dir / "metrics.csv") as f:
-        return list(csv.DictReader(f))
-
-
 @pytest.mark.parametrize("launcher", ["local_parallel", "local_submitit"])
 def test_local_launchers_run_each_job_in_its_own_directory(tmp_path, launcher):
-    run("-m", f"hydra/launcher={launcher}", *QUICK, "total_frames=500", "seed=0,1",
+    daqn_train("-m", f"hydra/launcher={launcher}", *QUICK, "total_frames=500", "seed=0,1",
         f"hydra.sweep.dir={tmp_path}")
     runs = sorted(p.parent.name for p in tmp_path.rglob("metrics.csv"))
     assert runs == ["0-four_rooms-daqn-seed0", "1-four_rooms-daqn-seed1"]
@@ -50,7 +32,7 @@ def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     ckpt = run_dir / "checkpoint.pt"
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
-        if ckpt.exists() and len(metrics(run_dir)) >= 3:
+        if ckpt.exists() and len(read_metrics(run_dir)) >= 3:
             break
         time.sleep(0.2)
     assert proc.poll() is None, "the run finished before it could be killed"
@@ -58,9 +40,9 @@ def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     proc.wait()
     saved = torch.load(ckpt, weights_only=False)["frames"]  # a whole file, never a torn one
     assert 1000 <= saved < 4000
-    out = run(*overrides, "resume=true")
+    out = daqn_train(*overrides, "resume=true")
     assert f"resumed {run_dir} at frame {saved}" in out.stdout
-    frames = [int(r["frames"]) for r in metrics(run_dir)]
+    frames = [int(r["frames"]) for r in read_metrics(run_dir)]
     assert frames == sorted(set(frames)), frames  # exactly one row per logged frame count
     assert frames[-1] >= 4000
     assert not list(run_dir.glob(".checkpoint.pt.tmp-*"))
@@ -76,7 +58,7 @@ def test_same_seed_gives_identical_metrics_for_10k_frames(tmp_path):
     for p in procs:
         _, err = p.communicate(timeout=400)
         assert p.returncode == 0, err[-3000:]
-    a, b = (metrics(tmp_path / str(i)) for i in range(2))
+    a, b = (read_metrics(tmp_path / str(i)) for i in range(2))
     for row in a + b:
         row.pop("fps")
     assert a == b and int(a[-1]["frames"]) >= 10000
@@ -84,7 +66,7 @@ def test_same_seed_gives_identical_metrics_for_10k_frames(tmp_path):
 
 
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
-    proc = run(*QUICK, "total_frames=20000", "checkpoint.every_frames=500", "agent.learner.learning_starts=600",
+    proc = daqn_train(*QUICK, "total_frames=20000", "checkpoint.every_frames=500", "agent.learner.learning_starts=600",
                "agent.optim.lr=1e30", f"hydra.run.dir={tmp_path}", check=False)
     assert proc.returncode != 0
     assert "training stopped at frame" in proc.stderr + proc.stdout

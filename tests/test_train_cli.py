@@ -1,33 +1,18 @@
 """daqn-train through its real command line: loggers, multirun, resume, config errors."""
-import csv
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli import daqn_train, read_metrics  # noqa: E402
+
 # A few thousand frames with learning switched on early: seconds, not minutes.
 SMALL = [
     "total_frames=2000", "eval.every_frames=1000", "eval.frames=200", "logger.every_frames=500",
     "checkpoint.every_frames=1000", "agent.replay.capacity=5000", "agent.learner.learning_starts=300",
     "progress=false",
 ]
-
-
-def daqn_train(*overrides, check=True):
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_SILENT": "true"}
-    proc = subprocess.run([sys.executable, "-m", "daqn.train", *overrides], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=300)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"daqn-train failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    return proc
-
-
-def read_metrics(run_dir: Path) -> list[dict]:
-    with open(run_dir / "metrics.csv") as f:
-        return list(csv.DictReader(f))
 
 
 @pytest.fixture(scope="module")
