@@ -75,3 +75,10 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     for name, tensor in state["agent"]["learner"]["loss_module"].items():
         if torch.is_tensor(tensor) and tensor.is_floating_point():
             assert torch.isfinite(tensor).all(), name
+
+
+def test_two_parallel_envs_keep_one_running_option_each(tmp_path):
+    daqn_train(*QUICK, "total_frames=1000", "collector.num_envs=2", "collector.parallel=true",
+               "agent.learner.learning_starts=300", f"hydra.run.dir={tmp_path}")
+    rows = read_metrics(tmp_path)
+    assert int(rows[-1]["frames"]) >= 1000 and any(r["loss"] for r in rows)
