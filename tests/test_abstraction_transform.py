@@ -61,9 +61,9 @@ def test_stepping_into_next_room_changes_room(env):
 
 def test_picking_key_and_opening_door(env):
     names = env.abstraction.predicate_names
-    # the key is room 2's (5, 3); stand right of it
-    td = _teleport(env, room=2, x=6, y=3)
-    nxt = _step(env, td, UP)  # a wall: no move, the key is near
+    # the key is room 2's (5, 1); stand right of it
+    td = _teleport(env, room=2, x=6, y=1)
+    nxt = _step(env, td, DOWN)  # a wall: no move, the key is near
     pred = dict(zip(names, nxt["predicates"].tolist()))
     assert pred["near_key_0"] and not pred["near_locked_door_0_with_key"]
     nxt = _step(env, td, LEFT)
