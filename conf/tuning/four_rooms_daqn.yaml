@@ -7,6 +7,7 @@ agent:
     m: 20          # tries before an option is known (paper: 100)
     n_explore: 50  # executions before a state's explore option retires (paper: 100)
   optim:
+    name: adam     # fits the small grid network's Q-values far better than DQN's RMSProp here
     lr: 1.0e-3
   learner:
     learning_starts: 2000
