@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 seed: 0
-total_frames: 300000
+total_frames: 150000
 device: auto
 resume: false
 progress: true
