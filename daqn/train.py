@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 
 from daqn.checkpoint import Checkpointer, rng_state, set_rng_state
 from daqn.config import register_configs
-from daqn.logging import RunLogger
+from daqn.logging import RunLogger, write_run_info
 from daqn.metrics import EpisodeTracker, RateMeter
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -87,9 +87,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         wandb_mode=cfg.logger.wandb_mode, resume=cfg.resume,
         config=OmegaConf.to_container(cfg, resolve=True),
     )
-    (run_dir / "run_info.json").write_text(
-        json.dumps({"agent": cfg.agent.name, "seed": cfg.seed, "env": cfg.env.name})
-    )
+    write_run_info(run_dir, agent=cfg.agent.name, seed=cfg.seed, env=cfg.env.name)
     ckpt = Checkpointer(run_dir)
     tracker, meter = EpisodeTracker(), RateMeter()
     frames, eval_reward = 0, math.nan
@@ -101,6 +99,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         frames, eval_reward = state["frames"], state["eval_reward"]
         logger.truncate_after(frames)
         print(f"resumed {run_dir} at frame {frames}")
+    elif cfg.resume:  # killed before its first checkpoint: start over in the same directory
+        logger.truncate_after(0)
+        print(f"resume=true but {run_dir} has no checkpoint yet: starting at frame 0")
     meter.frames0 = frames
     next_eval = next_multiple(frames, cfg.eval.every_frames)
     next_log = next_multiple(frames, cfg.logger.every_frames)
