@@ -6,6 +6,8 @@ import time
 import torch
 from tensordict import TensorDictBase
 
+from daqn.agents.common import finished_returns
+
 
 class EpisodeTracker:
     """Accumulates env reward per env stream and records returns of finished episodes.
@@ -22,18 +24,10 @@ class EpisodeTracker:
         self.frames = 0
 
     def update(self, batch: TensorDictBase) -> None:
-        if batch.ndim == 1:
-            batch = batch.unsqueeze(0)
-        reward = batch.get(("next", "reward")).reshape(batch.shape[0], batch.shape[1]).double()
-        done = batch.get(("next", "done")).reshape(batch.shape[0], batch.shape[1])
-        if self.running is None or self.running.shape[0] != batch.shape[0]:
-            self.running = torch.zeros(batch.shape[0], dtype=torch.float64)
-        for t in range(batch.shape[1]):
-            self.running += reward[:, t]
-            if done[:, t].any():
-                for b in done[:, t].nonzero().flatten().tolist():
-                    self.finished.append(float(self.running[b]))
-                    self.running[b] = 0.0
+        streams = batch.shape[0] if batch.ndim > 1 else 1
+        if self.running is None or self.running.shape[0] != streams:
+            self.running = torch.zeros(streams, dtype=torch.float64)
+        self.finished += finished_returns(batch, self.running)
         for key in (self.room_key, ("next", self.room_key)):
             rooms = batch.get(key, None)
             if rooms is not None:
