@@ -87,6 +87,7 @@ class LearnerConfig:
     grad_clip: float = 10.0
     gamma: float = 0.99
     beta: float = 0.1
+    action_gap: float = 0.0  # advantage-learning alpha (Bellemare et al. 2016); the paper: 0
 
 
 @dataclass

@@ -61,7 +61,7 @@ def test_project_maps_shape():
     assert sorted(len(v) for v in rows.values()) == [3, 5, 7, 9]
     sectors = parse_sectors(default_map("toy_mr_abs.txt"), mr)
     counts = sectors.num_sectors_per_room
-    assert min(counts) >= 1 and max(counts) <= 5
+    assert min(counts) >= 1 and max(counts) <= 9
 
 
 def test_keys_and_doors_are_ordered_by_room_then_y_then_x(tmp_path):

@@ -30,7 +30,7 @@ def hand_q(w, b, x):
     return [w[a][0] * x[0] + w[a][1] * x[1] + b[a] for a in range(2)]
 
 
-def hand_targets(double_dqn=True, beta=BETA, rewards=None, dones=None):
+def hand_targets(double_dqn=True, beta=BETA, rewards=None, dones=None, alpha=0.0):
     preds, targets = [], []
     for i, (obs, k, a, nxt, r, done, _, mc) in enumerate(BATCH):
         r = r if rewards is None else rewards[i]
@@ -43,6 +43,8 @@ def hand_targets(double_dqn=True, beta=BETA, rewards=None, dones=None):
         else:
             next_value = max(q_target_next)
         y = r + GAMMA * (0.0 if done else 1.0) * next_value
+        q_target_now = hand_q(TARGET_W[k], TARGET_B[k], obs)
+        y -= alpha * (max(q_target_now) - q_target_now[a])  # advantage learning
         targets.append((1 - beta) * y + beta * mc)
     return preds, targets
 
@@ -103,6 +105,15 @@ def test_plain_max_target_and_l2_without_mc_mixing():
     preds, targets = hand_targets(double_dqn=False, beta=0.0)
     expected = sum((p - t) ** 2 for p, t in zip(preds, targets)) / len(BATCH)
     assert loss(make_batch())["loss"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_action_gap_subtracts_alpha_times_the_target_advantage():
+    loss, _ = make_loss(action_gap=0.5)
+    preds, targets = hand_targets(alpha=0.5)
+    expected = sum(huber(p - t) for p, t in zip(preds, targets)) / len(BATCH)
+    assert loss(make_batch())["loss"].item() == pytest.approx(expected, rel=1e-5)
+    # the batch has samples whose action is not the target's argmax, so alpha changes the targets
+    assert hand_targets(alpha=0.5)[1] != pytest.approx(hand_targets()[1])
 
 
 def test_terminal_masks_bootstrap_but_truncation_does_not():
@@ -172,6 +183,8 @@ def test_bad_arguments_raise_clear_errors():
         DDQNMMCLoss(q, gamma=1.5)
     with pytest.raises(ValueError, match="beta"):
         DDQNMMCLoss(q, beta=-0.1)
+    with pytest.raises(ValueError, match="action_gap"):
+        DDQNMMCLoss(q, action_gap=1.0)
     with pytest.raises(ValueError, match="loss_function"):
         DDQNMMCLoss(q, loss_function="huber")
     with pytest.raises(ValueError, match="delay_value"):

@@ -11,6 +11,7 @@ agent:
     lr: 1.0e-3
   learner:
     learning_starts: 2000
-    target_update_every: 2000
+    target_update_every: 400
+    action_gap: 0.5
   replay:
     capacity: 200000

@@ -6,6 +6,12 @@ of Ostrovski et al. (2017), which speeds up learning on sparse rewards:
     y     = r + gamma * (1 - terminal) * Q_target(s', argmax_a Q_online(s', a))
     y_mix = (1 - beta) * y + beta * R_MC
 
+With ``action_gap`` alpha > 0, y is the advantage-learning target of Bellemare et al. (2016),
+``y - alpha * (max_b Q_target(s, b) - Q_target(s, a))``: it keeps the optimal policy but widens
+the gap between the best action and the rest. In a grid room a wall bump is worth gamma * V(s),
+only 1% below the best move at gamma 0.99, which a network's noise flips; alpha 0.5 doubles
+that margin.
+
 Both Q evaluations of s' use the transition's own option head. By default the reward and
 terminal flag are the option signal (``("next", "option_reward")``, ``("next", "option_done")``);
 ``set_keys(reward=("next", "reward"), terminated=("next", "terminated"))`` gives the plain
@@ -38,6 +44,7 @@ class DDQNMMCLoss(LossModule):
             ``torchrl.objectives.HardUpdate``).
         double_dqn: pick the next action with the online net and evaluate it with the target net;
             otherwise use the max of the target net.
+        action_gap: advantage-learning weight alpha in [0, 1) (0 = the plain Bellman target).
 
     The input tensordict needs ``observation``, ``option``, ``action`` (int64 index),
     ``mc_return`` and the ``"next"`` entries (observation, reward, terminated); shapes
@@ -88,12 +95,15 @@ class DDQNMMCLoss(LossModule):
         loss_function: str = "smooth_l1",
         delay_value: bool = True,
         double_dqn: bool = True,
+        action_gap: float = 0.0,
     ):
         super().__init__()
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"DDQNMMCLoss: gamma must lie in [0, 1], got {gamma}")
         if not 0.0 <= beta <= 1.0:
             raise ValueError(f"DDQNMMCLoss: beta must lie in [0, 1], got {beta}")
+        if not 0.0 <= action_gap < 1.0:
+            raise ValueError(f"DDQNMMCLoss: action_gap must lie in [0, 1), got {action_gap}")
         if loss_function not in LOSS_FUNCTIONS:
             raise ValueError(f"DDQNMMCLoss: loss_function must be one of {LOSS_FUNCTIONS}, got {loss_function!r}")
         if double_dqn and not delay_value:
@@ -104,6 +114,7 @@ class DDQNMMCLoss(LossModule):
             )
         self.gamma = float(gamma)
         self.beta = float(beta)
+        self.action_gap = float(action_gap)
         self.loss_function = loss_function
         self.delay_value = delay_value
         self.double_dqn = double_dqn
@@ -183,13 +194,22 @@ class DDQNMMCLoss(LossModule):
             target_params = (
                 self.target_value_network_params if self.delay_value else self.value_network_params.detach()
             )
-            next_target_q = self._q_values(next_in, target_params)
+            if self.action_gap:
+                target_q = self._q_values(both, target_params)
+                next_target_q = target_q[batch_size:].reshape(*batch_shape, -1)
+                current_target_q = target_q[:batch_size].reshape(*batch_shape, -1)
+                gap = current_target_q.max(-1).values - current_target_q.gather(
+                    -1, action.long().unsqueeze(-1)).squeeze(-1)
+            else:
+                next_target_q = self._q_values(next_in, target_params)
             if self.double_dqn:
                 next_action = next_online_q.argmax(-1, keepdim=True)
                 next_value = next_target_q.gather(-1, next_action).squeeze(-1)
             else:
                 next_value = next_target_q.max(-1).values
             td_target = reward + self.gamma * (~terminated).float() * next_value
+            if self.action_gap:
+                td_target = td_target - self.action_gap * gap
             mixed_target = (1.0 - self.beta) * td_target + self.beta * mc_return
             tensordict.set(keys.priority, (chosen_q - mixed_target).abs().detach())
 
