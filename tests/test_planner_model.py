@@ -89,11 +89,9 @@ def reference_vi(m, gamma, rmax, mm, n_explore, optimistic, iters=3000):
                         continue
                     t = c / m.tries[o]
                     e = m.outcome_terminal[out] / c
-                    if diff_applies(m.state_attrs[s], d):
-                        nxt = m.state_index.get(apply_diff(m.state_attrs[s], d))
-                        v = (vmax if optimistic else 0.0) if nxt is None else V[nxt]
-                    else:
-                        v = V[s]
+                    # an outcome that does not apply here, or leads to a state never seen: no change
+                    nxt = m.state_index.get(apply_diff(m.state_attrs[s], d)) if diff_applies(m.state_attrs[s], d) else s
+                    v = V[s] if nxt is None else V[nxt]
                     q += gamma * t * (1 - e) * v
                 qs.append(q)
             Vn[s] = max(qs) if qs else 0.0
@@ -117,6 +115,29 @@ def test_vectorised_vi_equals_reference(optimistic):
     V2, _, sweeps2 = vi.solve(m, V, optimistic)
     assert sweeps2 <= 2
     np.testing.assert_allclose(V2, V, atol=1e-8)
+
+
+def test_a_pooled_outcome_into_a_state_never_seen_is_not_optimistic():
+    # attributes (room, sector): "sector 1 -> 3" succeeds in room 1 (which has a sector 3) and is
+    # known after m tries; room 0 has no sector 3, so from (0, 1) the option can only fail.
+    m = FactoredModel(2, 0)
+    here, there, goal = m.add_state([0, 1], []), m.add_state([1, 1], []), m.add_state([1, 3], [])
+    o = m.add_option(((1, 1, 3),), [])
+    for k in range(10):
+        m.record_outcome(o, ((1, 1, 3),) if k % 2 else (), 0.0, False)
+    for s in (here, there, goal):
+        m.explore_count[s] = 5  # every explore option retired
+    vi = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000)
+    V, Q, _ = vi.solve(m, None, optimistic=True)
+    # (0, 3) was never seen: the success outcome counts as staying put, so V(0, 1) has no
+    # optimism left (before: 0.9 * 0.5 * vmax = 4.5, and the planner retried the option forever)
+    assert V[here] == pytest.approx(0.0, abs=1e-6)
+    assert V[there] == pytest.approx(0.9 * 0.5 * V[goal] / (1 - 0.9 * 0.5), abs=1e-6)
+    # once (0, 3) is seen, the pooled outcome points at it again
+    new = m.add_state([0, 3], [])
+    m.explore_count[new] = 0
+    V, _, _ = vi.solve(m, None, optimistic=True)
+    assert V[here] > 1.0
 
 
 def test_checkpoint_roundtrip_keeps_structure_and_counts():

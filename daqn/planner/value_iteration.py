@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from daqn.planner.model import FactoredModel
+from daqn.planner.model import UNDISCOVERED, FactoredModel
 
 
 class ValueIteration:
@@ -77,7 +77,13 @@ class ValueIteration:
             V0: warm start (shorter than S is padded: new states start at the optimistic value
                 in R-Max mode, 0 in evaluation mode).
             optimistic: R-Max planning (True) or evaluation planning over known options only
-                (unknown options and explore excluded, undiscovered outcomes worth 0).
+                (unknown options and explore excluded).
+
+        An outcome of a known option whose target state has never been seen counts as no change
+        (the option's outcomes are pooled over every state it applies to, so "sector 1 -> 3"
+        learnt in one room predicts a sector 3 in rooms that have none); valuing such a target
+        optimistically kept the planner retrying an impossible option forever. Unknown options
+        and explore options carry the optimism instead.
         """
         S = model.num_states
         a = self._structure(model)
@@ -98,6 +104,7 @@ class ValueIteration:
             keep = known_pair[a["entry_pair"]]
             e_pair = a["entry_pair"][keep]
             e_next = a["entry_next"][keep]
+            e_next = np.where(e_next == UNDISCOVERED, a["pair_state"][e_pair], e_next)
             e_out = a["entry_outcome"][keep]
             e_opt = a["entry_option"][keep]
             cnt = st["outcome_count"][e_out]
@@ -115,12 +122,9 @@ class ValueIteration:
         else:
             base = np.full(S, -np.inf)
         order, has, starts = a["order"], a["states_with_pairs"], a["starts"]
-        V_ext = np.empty(S + 1)
 
         def q_of(V):
-            V_ext[:S] = V
-            V_ext[S] = fill  # index -1 (UNDISCOVERED) reads this slot
-            s = np.bincount(e_pair, weights=w * V_ext[e_next], minlength=P) if P else np.zeros(0)
+            s = np.bincount(e_pair, weights=w * V[e_next], minlength=P) if P else np.zeros(0)
             return np.where(known_pair, q_const + s, q_const)
 
         def v_of(Q):
