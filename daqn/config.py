@@ -56,6 +56,8 @@ class PlannerConfig:
     eval_fraction: float = 0.1
     success_window: int = 10
     min_epsilon: float = 0.01
+    # attributes that are one attribute of the paper in option differences ("location")
+    joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 
 
 @dataclass

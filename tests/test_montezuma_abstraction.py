@@ -101,6 +101,52 @@ def test_key_and_doors_bits_on_running_game():
         assert opened == [door] and names["keys_held"] == 0 and next_room in rooms
 
 
+def _in_room(env, room, x, y, keys=0):
+    """Put the agent into ``room`` at (x, y) (ram[3] is the room the game draws and runs)."""
+    env.ale.setRAM(3, room)
+    if keys:
+        env.ale.setRAM(65, 0b10)  # one key in the inventory
+    for _ in range(3):
+        env.step(NOOP)
+    env.ale.setRAM(42, x)
+    env.ale.setRAM(43, y)
+
+
+# (key, room, x, y): standing on the floor under the key, one jump collects it
+KEYS_ELSEWHERE = [("key_room7", 7, 7, 235), ("key_room8", 8, 9, 235), ("key_room14", 14, 9, 235)]
+# (door, room, x, y, action): walking into the door with a key in the inventory opens it
+DOORS_ELSEWHERE = [("door_room5_left", 5, 0, 154, LEFT), ("door_room5_right", 5, 66, 154, RIGHT),
+                   ("door_room17_left", 17, 16, 235, LEFT), ("door_room17_right", 17, 104, 235, RIGHT)]
+
+
+@pytest.mark.parametrize("key, room, x, y", KEYS_ELSEWHERE)
+def test_keys_of_other_rooms_are_collected_in_the_running_game(key, room, x, y):
+    proj = MontezumaProjection()
+    env = make_atari_gym_env("montezuma", noop_max=0)
+    env.reset(seed=0)
+    _in_room(env, room, x, y)
+    _, _, _, _, info = env.step(NOOP)
+    before = dict(zip(proj.spec.attributes, proj.project(info)[0].tolist()))
+    assert before["room"] == room and before[key] == 0 and before["keys_held"] == 0
+    for _ in range(20):
+        _, _, _, _, info = env.step(FIRE)
+    after = dict(zip(proj.spec.attributes, proj.project(info)[0].tolist()))
+    assert after[key] == 1 and after["keys_held"] == 1
+    assert [n for n, *_ in MR_KEYS if after[n]] == [key]
+
+
+@pytest.mark.parametrize("door, room, x, y, action", DOORS_ELSEWHERE)
+def test_doors_of_other_rooms_open_in_the_running_game(door, room, x, y, action):
+    proj = MontezumaProjection()
+    env = make_atari_gym_env("montezuma", noop_max=0)
+    env.reset(seed=0)
+    _in_room(env, room, x, y, keys=1)
+    for _ in range(30):
+        _, _, _, _, info = env.step(action)
+    after = dict(zip(proj.spec.attributes, proj.project({"ram": info["ram"]})[0].tolist()))
+    assert [n for n, *_ in MR_DOORS if after[n]] == [door] and after["keys_held"] == 0
+
+
 def test_sector_grid_and_bad_input():
     assert mr_sector(0, 255) == 0 and mr_sector(152, 148) == 8 and mr_sector(77, 192) == 4
     proj = MontezumaProjection()

@@ -20,6 +20,19 @@ def test_diff_apply_roundtrip_and_errors():
         m.add_option((), [True])
 
 
+def test_joint_attributes_enter_the_diff_together():
+    # (room, sector, keys): room and sector are the paper's one "location" attribute
+    assert diff_between((5, 0, 1), (5, 2, 1), joint=((0, 1),)) == ((0, 5, 5), (1, 0, 2))
+    assert diff_between((5, 0, 1), (5, 2, 1)) == ((1, 0, 2),)
+    assert diff_between((5, 0, 1), (5, 0, 0), joint=((0, 1),)) == ((2, 1, 0),)  # keys stay factored
+    m = FactoredModel(3, 0)
+    here, elsewhere = m.add_state((5, 0, 0), ()), m.add_state((6, 0, 0), ())
+    o = m.add_option(diff_between((5, 0, 0), (5, 2, 0), joint=((0, 1),)), ())
+    assert m.applicable_options(here) == [o] and m.applicable_options(elsewhere) == []
+    with_key = m.add_state((5, 0, 1), ())
+    assert m.applicable_options(with_key) == [o]
+
+
 def random_model(rng, n_states=40, n_opts=15, n_attr=3, n_pred=1, runs=300):
     m = FactoredModel(n_attr, n_pred)
     for _ in range(n_states):

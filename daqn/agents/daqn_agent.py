@@ -71,6 +71,7 @@ class DAQNAgent:
             rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
             eval_fraction=planner.eval_fraction, success_window=planner.success_window,
             min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
+            joint_attributes=[[spec.index(n) for n in planner.joint_attributes if n in spec.attributes]],
         )
         self.replay = self.learner = None
         self._epsilons: list[float] = []

@@ -59,12 +59,14 @@ class RMaxPlanner:
         min_epsilon: epsilon of evaluation runs and floor of every option's epsilon (0.01).
         head_capacity: number of L0 heads (explore head 0 plus discovered options).
         seed: seed of the tie-breaking / evaluation-run RNG.
+        joint_attributes: groups of attribute indices that form one attribute of the paper in
+            option differences (room and sector: its "location"); see ``diff_between``.
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
-                 head_capacity: int = 300, seed: int = 0):
+                 head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = ()):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -78,6 +80,11 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed)
+        self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
+        self.config["joint_attributes"] = [list(g) for g in self.joint]
+        for group in self.joint:
+            if any(not 0 <= i < num_attributes for i in group):
+                raise ValueError(f"RMaxPlanner: joint attribute group {group} outside 0..{num_attributes - 1}")
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
@@ -199,7 +206,7 @@ class RMaxPlanner:
         """
         n_states, n_opts = self.model.num_states, self.model.num_options
         end = self.observe_state(end_abstract, end_predicates)
-        diff = diff_between(choice.start, self.model.state_attrs[end])
+        diff = diff_between(choice.start, self.model.state_attrs[end], self.joint)
         success = False
         if choice.option == EXPLORE:
             self.model.explore_count[choice.start_index] += 1
