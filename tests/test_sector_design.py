@@ -2,7 +2,7 @@
 import pytest
 
 from daqn.envs import make_env
-from daqn.envs.gridworld.reach import GOAL, random_walk_outcomes, shortest_solution, solution_discovery, _Abstraction
+from daqn.planner.discovery import GOAL, random_walk_outcomes, shortest_solution, solution_discovery, _Abstraction
 from daqn.planner.oracle import gym_envs_of
 
 # With N_explore = 100 explore runs a state, p >= 0.03 finds a transition with probability 0.95.

@@ -1,4 +1,4 @@
-"""How likely a random walk is to discover each step of a grid map's solution.
+"""How likely a random explore option is to discover each step of a grid map's solution.
 
 DAQN finds an abstract transition only when some option run (at first, an explore option: uniform
 random actions for up to ``step_cap`` steps) happens to complete it, and the paper warns that an
