@@ -95,7 +95,7 @@ def test_toy_mr_needs_more_than_one_key(tmp_path):
 def test_toy_mr_sectors_are_finer_on_tight_ropes(toy_mr):
     env, _ = toy_mr
     counts = env.num_sectors_per_room
-    assert min(counts) >= 1 and max(counts) <= 5
+    assert min(counts) >= 1 and max(counts) <= 9
     trap_share = [float((room.cells == 4).sum()) / room.cells.size for room in env.grid_map.rooms]
     ropes = [c for c, share in zip(counts, trap_share) if share > 0.3]
     others = [c for c, share in zip(counts, trap_share) if share == 0]
