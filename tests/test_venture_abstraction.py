@@ -73,6 +73,31 @@ def test_locked_bit_blocks_room_entry():
     assert abstract[spec.index("locked_0")] == 0
 
 
+# hallway positions (ram[85], ram[26]) at the doors of rooms 3, 2 and 0
+HALLWAY_DOORS = {3: (24, 18), 2: (92, 9), 0: (112, 45)}
+
+
+@pytest.mark.parametrize("room", sorted(HALLWAY_DOORS))
+def test_locked_bits_of_the_other_rooms(room):
+    """ram[17] bit i is room i's lock: placed at the door, the agent enters unless that bit is set."""
+    proj = VentureProjection()
+    env = make_atari_gym_env("venture", noop_max=0)
+    env.reset(seed=0)
+    walk(env, [0] * 70)  # past the start pause, which clears ram[17]
+    start = env.ale.cloneState()
+    for locked in (False, True):
+        env.ale.restoreState(start)
+        if locked:
+            env.ale.setRAM(17, 1 << room)
+        env.ale.setRAM(85, HALLWAY_DOORS[room][0])
+        env.ale.setRAM(26, HALLWAY_DOORS[room][1])
+        infos = walk(env, [4] * 40)  # LEFT into the door
+        entered = any(int(info["room"]) == room for info in infos)
+        assert entered != locked
+        abstract = proj.project(infos[0])[0]
+        assert abstract[proj.spec.index(f"locked_{room}")] == int(locked)
+
+
 def test_sector_grid_and_bad_input():
     assert venture_sector(0, 0, 4) == 0 and venture_sector(159, 79, 4) == 15
     assert venture_sector(130, 60, 3) == 8 and venture_sector(5, 250, 3) == 0  # wrapped y is the top row
