@@ -135,6 +135,23 @@ def test_keys_of_other_rooms_are_collected_in_the_running_game(key, room, x, y):
     assert [n for n, *_ in MR_KEYS if after[n]] == [key]
 
 
+def test_each_further_key_sets_the_next_inventory_bit():
+    """Holding 1, 2, 3 keys (ram[65] bits 1.., as the game sets them), one more key sets the next bit."""
+    proj = MontezumaProjection()
+    env = make_atari_gym_env("montezuma", noop_max=0)
+    env.reset(seed=0)
+    start = env.ale.cloneState()
+    for held in (1, 2, 3):
+        env.ale.restoreState(start)
+        _in_room(env, 7, 7, 235)
+        env.ale.setRAM(65, ((1 << held) - 1) << 1)
+        for _ in range(20):
+            _, _, _, _, info = env.step(FIRE)
+        assert int(info["ram"][65]) == ((1 << (held + 1)) - 1) << 1
+        after = dict(zip(proj.spec.attributes, proj.project(info)[0].tolist()))
+        assert after["keys_held"] == held + 1 and after["key_room7"] == 1
+
+
 @pytest.mark.parametrize("door, room, x, y, action", DOORS_ELSEWHERE)
 def test_doors_of_other_rooms_open_in_the_running_game(door, room, x, y, action):
     proj = MontezumaProjection()

@@ -33,7 +33,7 @@ STATE = 53          # 8 walking/standing, 10 moving on a ladder/rope, 0 still on
 SPRITE = 54         # 0 walking, 1 ladder, 6 death sprite
 DEATH_TIMER = 55    # counts 12 -> 0 during the death animation
 FALL_TIMER = 88     # frames spent falling, 0 when not falling
-INVENTORY = 65      # bits 1..4: keys held (bit 1 verified by collecting each of the 4 keys)
+INVENTORY = 65      # bits 1..4: one set bit per key held (verified for 1 to 4 keys)
 OBJECTS = 67        # object bits of each room: ram[67 + byte] bit `bit`; set = present
 DYING_STATE = 22
 DEATH_SPRITE = 6
