@@ -42,3 +42,12 @@ def test_every_agent_runs_on_atari_montezuma(tmp_path, agent):
     assert int(rows[-1]["rooms_discovered"]) >= 1
     if agent == "daqn":
         assert int(rows[-1]["l1_states"]) >= 2  # the RAM abstraction moved during the run
+
+
+def test_daqn_runs_on_atari_venture(tmp_path):
+    rows = train(tmp_path, "agent=daqn", "env=venture", "total_frames=20000", "env.max_episode_frames=2000",
+                 "eval.every_frames=10000", "eval.frames=400", "logger.every_frames=2000",
+                 "agent.replay.capacity=6000", "agent.learner.learning_starts=700", "agent.learner.update_every=64")
+    assert int(rows[-1]["frames"]) >= 20000
+    assert any(r["eval_reward"] != "" for r in rows) and any(r["loss"] != "" for r in rows)
+    assert int(rows[-1]["rooms_discovered"]) >= 1 and int(rows[-1]["l1_states"]) >= 2
