@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs.transforms import Transform
+
+from daqn.abstraction.transform import fast_set
 
 __all__ = ["option_signal", "OptionSignalTransform"]
 
@@ -134,10 +136,7 @@ class OptionSignalTransform(Transform):
         else:
             out = self._signal_torch(start, goal, nxt, terminated, truncated, steps, life_lost, lives)
         for key, value in zip((self.reward_key, self.done_key, self.truncated_key), out):
-            if type(next_tensordict) is TensorDict and isinstance(key, str):
-                next_tensordict._set_str(key, value, inplace=False, validated=True)
-            else:
-                next_tensordict.set(key, value)
+            fast_set(next_tensordict, key, value)
         return next_tensordict
 
     def _signal_numpy(self, start, goal, nxt, terminated, truncated, steps, life_lost, lives):
@@ -172,7 +171,7 @@ class OptionSignalTransform(Transform):
         capped = flag(steps_taken + 1 >= self.step_cap)
         if truncated is not None:
             capped = capped | flag(truncated.numpy())
-        trunc = (capped | flag(truncated)) & ~done
+        trunc = capped & ~done
         return torch.from_numpy(reached.astype(np.float32)), torch.from_numpy(done), torch.from_numpy(trunc)
 
     def _signal_torch(self, start, goal, nxt, terminated, truncated, steps, life_lost, lives):

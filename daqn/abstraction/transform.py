@@ -12,7 +12,7 @@ from daqn.abstraction.projection import checked_projection
 __all__ = ["AbstractStateTransform"]
 
 
-def _fast_set(td: TensorDictBase, key, value: torch.Tensor) -> None:
+def fast_set(td: TensorDictBase, key, value: torch.Tensor) -> None:
     """``td.set`` without re-validating a tensor we built with the right shape and device."""
     if type(td) is TensorDict and isinstance(key, str):
         td._set_str(key, value, inplace=False, validated=True)
@@ -92,8 +92,8 @@ class AbstractStateTransform(Transform):
         device = td.device
         if device is not None and device.type != "cpu":
             abstract, preds = abstract.to(device), preds.to(device)
-        _fast_set(td, self.abstract_key, abstract)
-        _fast_set(td, self.predicates_key, preds)
+        fast_set(td, self.abstract_key, abstract)
+        fast_set(td, self.predicates_key, preds)
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
