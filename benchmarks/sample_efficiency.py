@@ -79,8 +79,12 @@ def experiments() -> dict[str, Experiment]:
 
 
 def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
-             eval_every: int = 50_000, eval_frames: int = 10_000) -> list[list[str]]:
+             eval_every: int = 50_000, eval_frames: int = 10_000,
+             stop_at: float | None = None, agents: list[str] | None = None) -> list[list[str]]:
     """The ``daqn-train -m`` command lines of ``exp``: one multirun per agent, seeds swept.
+
+    ``stop_at`` ends each run at its first evaluation reward >= ``stop_at`` (frames to solve is all
+    a solved run has left to tell); ``agents`` keeps only those labels.
 
     Example:
         >>> cmd = commands(experiments()["four_rooms"], "0,1,2", Path("multirun/se"))[0]
@@ -90,13 +94,20 @@ def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
     if not seeds or any(not s.strip().isdigit() for s in seeds.split(",")):
         raise ValueError(f"seeds must be comma-separated non-negative integers, got {seeds!r}")
     frames = exp.frames if frames is None else int(frames)
+    labels = [label for label, _ in exp.agents]
+    unknown = sorted(set(agents or ()) - set(labels))
+    if unknown:
+        raise ValueError(f"unknown agents {unknown} for {exp.name}; choose from {', '.join(labels)}")
+    stop = () if stop_at is None else (f"stop_at_eval_reward={stop_at}",)
     out = []
     for label, agent in exp.agents:
+        if agents and label not in agents:
+            continue
         sweep = root / exp.name / label
         out.append([
             str(BIN / "daqn-train"), "-m", *exp.env_overrides, *agent, f"seed={seeds}",
             f"total_frames={frames}", f"eval.every_frames={eval_every}", f"eval.frames={eval_frames}",
-            "progress=false", f"hydra.sweep.dir={sweep}", *exp.extra,
+            "progress=false", f"hydra.sweep.dir={sweep}", *stop, *exp.extra,
         ])
     return out
 
@@ -151,6 +162,9 @@ def main(argv=None) -> int:
     parser.add_argument("--eval-every", type=int, default=50_000, help="frames between evaluations")
     parser.add_argument("--eval-frames", type=int, default=10_000, help="frames per evaluation")
     parser.add_argument("--solve-reward", type=float, default=1.0, help="eval reward that counts as solved")
+    parser.add_argument("--stop-when-solved", action="store_true",
+                        help="end each run at its first evaluation reward >= --solve-reward")
+    parser.add_argument("--agents", default=None, help="comma-separated agent labels (default all)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument("--summarise-only", action="store_true", help="skip training; plot and summarise")
     args = parser.parse_args(argv)
@@ -161,8 +175,13 @@ def main(argv=None) -> int:
     root = Path(args.root)
     for name in args.experiments:
         exp = table[name]
-        todo = [] if args.summarise_only else commands(exp, args.seeds, root, args.frames,
-                                                       args.eval_every, args.eval_frames)
+        try:
+            todo = [] if args.summarise_only else commands(
+                exp, args.seeds, root, args.frames, args.eval_every, args.eval_frames,
+                args.solve_reward if args.stop_when_solved else None,
+                args.agents.split(",") if args.agents else None)
+        except ValueError as err:
+            parser.error(str(err))
         for cmd in [*todo, plot_command(exp, root)]:
             print(shlex.join(cmd), flush=True)
             if not args.dry_run:

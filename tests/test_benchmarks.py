@@ -89,6 +89,17 @@ def test_sample_efficiency_commands_carry_the_overrides():
     assert se_main(["four_rooms", "--dry-run", "--root", "/tmp/se"]) == 0
 
 
+def test_sample_efficiency_can_pick_agents_and_stop_when_solved():
+    exp = experiments()["four_rooms"]
+    only = commands(exp, "0", Path("/tmp/se"), stop_at=1.0, agents=["daqn"])
+    assert len(only) == 1 and "agent=daqn" in only[0] and "stop_at_eval_reward=1.0" in only[0]
+    assert not any(a.startswith("stop_at") for c in commands(exp, "0", Path("/tmp/se")) for a in c)
+    with pytest.raises(ValueError, match="unknown agents"):
+        commands(exp, "0", Path("/tmp/se"), agents=["daqn_oracle"])  # Four Rooms runs no oracle
+    with pytest.raises(SystemExit):
+        se_main(["four_rooms", "--agents", "dqn", "--dry-run"])
+
+
 def test_summarise_run_finds_the_first_solving_frame(tmp_path):
     csv_path = tmp_path / "metrics.csv"
     csv_path.write_text("frames,eval_reward,rooms_discovered\n1000,,1\n2000,0.0,2\n3000,1.0,4\n4000,0.5,3\n")

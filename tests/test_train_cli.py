@@ -78,3 +78,22 @@ def test_unknown_env_lists_the_choices(tmp_path):
     assert proc.returncode != 0
     out = proc.stderr + proc.stdout
     assert "four_rooms" in out and "toy_mr" in out
+
+
+@pytest.mark.parametrize("env, agent, expected", [
+    ("four_rooms", "daqn", {"m": 20, "n_explore": 50, "optim": "adam", "action_gap": 0.5}),
+    ("toy_mr", "daqn", {"m": 100, "n_explore": 100, "optim": "adam", "action_gap": 0.5}),
+    ("montezuma", "daqn", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0}),
+])
+def test_tuning_file_is_picked_per_env_and_agent(env, agent, expected):
+    from hydra import compose, initialize_config_dir
+
+    from daqn.train import CONF_DIR
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        cfg = compose("config", overrides=[f"env={env}", f"agent={agent}"])
+        plain = compose("config", overrides=[f"env={env}", f"agent={agent}", "~tuning"])
+    a = cfg.agent
+    assert {"m": a.planner.m, "n_explore": a.planner.n_explore, "optim": a.optim.name,
+            "action_gap": a.learner.action_gap} == expected
+    # `~tuning` gives back the paper's constants
+    assert (plain.agent.optim.name, plain.agent.learner.action_gap, plain.agent.planner.m) == ("rmsprop", 0.0, 100)
