@@ -112,9 +112,10 @@ def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
     return out
 
 
-def plot_command(exp: Experiment, root: Path) -> list[str]:
+def plot_command(exp: Experiment, root: Path, hold_last: bool = False) -> list[str]:
+    """``daqn-plot`` of the experiment; ``hold_last`` for runs stopped once solved."""
     return [str(BIN / "daqn-plot"), str(root / exp.name), "--out", str(root / f"{exp.name}.png"),
-            "--partial"]
+            "--partial", *(["--hold-last"] if hold_last else [])]
 
 
 def _float(cell: str) -> float:
@@ -182,7 +183,7 @@ def main(argv=None) -> int:
                 args.agents.split(",") if args.agents else None)
         except ValueError as err:
             parser.error(str(err))
-        for cmd in [*todo, plot_command(exp, root)]:
+        for cmd in [*todo, plot_command(exp, root, args.stop_when_solved)]:
             print(shlex.join(cmd), flush=True)
             if not args.dry_run:
                 subprocess.run(cmd, check=cmd[0].endswith("daqn-train"), cwd=REPO)

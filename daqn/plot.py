@@ -135,13 +135,15 @@ def load_runs(dirs: Sequence[str | Path]) -> list[Run]:
 
 
 def aggregate(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], grid_points: int = 200,
-              common_range: bool = True):
+              common_range: bool = True, hold_last: bool = False):
     """Put several (x, y) series on one grid; returns grid, mean, low, high, std, count.
 
     Each series is interpolated linearly, never extrapolated. With ``common_range`` the grid
     covers only the x range every series reaches (no jumps where a seed ends); otherwise it
     covers their union and a shorter seed stops contributing where it ends. Series that do
-    not overlap at all fall back to the union.
+    not overlap at all fall back to the union. ``hold_last`` covers the union and keeps each
+    series at its last value after it ends: the reading for runs stopped once solved
+    (``stop_at_eval_reward``), which would otherwise pull the mean down where they stop.
     """
     series = []
     for x, y in zip(xs, ys):
@@ -153,13 +155,15 @@ def aggregate(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], grid_points: i
     if not series:
         return None
     lo, hi = max(x[0] for x, _ in series), min(x[-1] for x, _ in series)
-    if not common_range or lo > hi:
+    if not common_range or hold_last or lo > hi:
         lo, hi = min(x[0] for x, _ in series), max(x[-1] for x, _ in series)
     grid = np.linspace(lo, hi, grid_points) if hi > lo else np.array([lo])
     stacked = np.full((len(series), len(grid)), np.nan)
     for i, (x, y) in enumerate(series):
         inside = (grid >= x[0]) & (grid <= x[-1])
         stacked[i, inside] = np.interp(grid[inside], x, y)
+        if hold_last:
+            stacked[i, grid > x[-1]] = y[-1]
     count = np.sum(~np.isnan(stacked), axis=0)
     covered = count > 0
     grid, stacked, count = grid[covered], stacked[:, covered], count[covered]
@@ -183,6 +187,7 @@ def plot_runs(
     spread: str = "minmax",
     grid_points: int = 200,
     common_range: bool = True,
+    hold_last: bool = False,
 ) -> Figure:
     """Draw one row of panels per env (one panel per metric), one line per group with a spread.
 
@@ -195,6 +200,7 @@ def plot_runs(
         grid_points: size of the common x grid the seeds are interpolated on.
         common_range: draw a group only over the frames all its seeds reached
             (False: the union, with fewer seeds where some stop early).
+        hold_last: keep a run that ended early at its last value (see :func:`aggregate`).
     """
     if group_by not in GROUP_KEYS:
         raise ValueError(f"group_by must be one of {list(GROUP_KEYS)}, got {group_by!r}")
@@ -222,7 +228,7 @@ def plot_runs(
             for name in sorted(groups):
                 members = [r for r in groups[name] if metric in r.columns]
                 agg = aggregate([r.columns[x] for r in members], [r.columns[metric] for r in members],
-                                grid_points, common_range)
+                                grid_points, common_range, hold_last)
                 if agg is None:
                     continue
                 grid, mean, low, high, std, _ = agg
@@ -259,13 +265,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="shaded band over seeds (default: minmax)")
     parser.add_argument("--partial", action="store_true",
                         help="also draw frames only some seeds reached (default: the range all seeds reached)")
+    parser.add_argument("--hold-last", action="store_true",
+                        help="a run that ended early keeps its last value (runs stopped once solved)")
     parser.add_argument("--dpi", type=int, default=120)
     args = parser.parse_args(argv)
     for missing in (d for d in args.run_dirs if not Path(d).exists()):
         print(f"daqn-plot: warning: {missing} does not exist", file=sys.stderr)
     try:
         fig = plot_runs(args.run_dirs, x=args.x, group_by=args.group_by, metrics=args.metrics, spread=args.spread,
-                         common_range=not args.partial)
+                         common_range=not args.partial, hold_last=args.hold_last)
     except (FileNotFoundError, ValueError) as err:
         print(f"daqn-plot: error: {err}", file=sys.stderr)
         return 2

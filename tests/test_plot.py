@@ -70,6 +70,18 @@ def test_aggregate_aligns_seeds_on_a_common_grid():
     assert count.tolist() == [2] * 6
 
 
+def test_hold_last_keeps_a_run_stopped_early_at_its_final_value():
+    solved_early = (np.array([0.0, 4.0]), np.array([0.0, 1.0]))  # stopped once solved
+    solved_late = (np.array([0.0, 10.0]), np.array([0.0, 1.0]))
+    xs, ys = zip(solved_early, solved_late)
+    grid, mean, *_, count = aggregate(xs, ys, grid_points=11, hold_last=True)
+    assert np.allclose(grid, np.arange(11)) and count.tolist() == [2] * 11
+    assert np.allclose(mean[4:], (1.0 + np.arange(4, 11) / 10) / 2)  # the early run stays at 1
+    assert mean[-1] == 1.0
+    _, dropped, *_ = aggregate(xs, ys, grid_points=11, common_range=False)
+    assert np.allclose(dropped[5:], np.arange(5, 11) / 10)  # without it the mean falls where it stopped
+
+
 def test_plot_runs_draws_both_agents_with_mean_and_spread(multirun):
     fig = plot_runs([multirun], spread="minmax", grid_points=50)
     eval_ax, rooms_ax = fig.axes[:2]
