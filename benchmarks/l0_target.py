@@ -126,6 +126,7 @@ def fit(task: StartRoomOption, data: TensorDict, beta: float, alpha: float, copy
 
 def main(updates: int = 8000, runs: int = 300) -> dict:
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as daqn-train does
     task = StartRoomOption()
     data, raw = dataset(task, runs)
     random_rate = np.mean([task.run()[1] for _ in range(200)])

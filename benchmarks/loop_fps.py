@@ -197,6 +197,7 @@ def measure_loop_fps(round_frames: int = 2_000, rounds: int = 4, learning_starts
                          f"got round_frames={round_frames}, rounds={rounds}")
     warmup = learning_starts + OPTION_SLACK if warmup_frames is None else int(warmup_frames)
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as daqn-train does
     loops = [DQNLoop(seed, learning_starts), DAQNLoop(seed, learning_starts)]
     try:
         for loop in loops:

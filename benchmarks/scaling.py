@@ -63,6 +63,7 @@ def measure_num_envs_fps(round_frames: int = 2_000, rounds: int = 3, learning_st
                          f"round_frames={round_frames}, rounds={rounds}")
     warmup = learning_starts + OPTION_SLACK if warmup_frames is None else int(warmup_frames)
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as daqn-train does
     configs = {"num_envs_1": {}, "num_envs_2_serial": {"num_envs": 2, "parallel": False}}
     if parallel:
         configs["num_envs_2_parallel"] = {"num_envs": 2, "parallel": True}

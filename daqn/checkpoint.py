@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import random
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -70,3 +71,50 @@ class Checkpointer:
                 f"resume=true but no checkpoint at {self.path}; point hydra.run.dir at the run to resume"
             )
         return load(self.path)
+
+
+class StopRequest:
+    """Turns SIGTERM / SIGINT into a request to stop after the current batch.
+
+    Why: schedulers (SLURM, a preempted cloud node) send SIGTERM and then wait; the loop checks
+    :attr:`signal` once a batch, writes a last checkpoint and exits, so nothing since the last
+    periodic checkpoint is lost. A second signal stops at once (``KeyboardInterrupt``). A signal
+    the parent set to be ignored (``nohup``, background jobs and SIGINT) stays ignored; outside
+    the main thread no handler can be installed and the context does nothing.
+
+    Example:
+        >>> with StopRequest() as stop:
+        ...     stop.signal is None
+        True
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self):
+        self.signal: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self) -> "StopRequest":
+        for sig in self.SIGNALS:
+            if signal.getsignal(sig) is signal.SIG_IGN:
+                continue
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread of the interpreter
+                pass
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping without a checkpoint")
+        self.signal = signal.Signals(signum).name
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention for a process ended by the signal: 128 + its number."""
+        return 128 + int(signal.Signals[self.signal]) if self.signal else 0
+
+    def __exit__(self, *exc) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()

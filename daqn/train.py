@@ -21,7 +21,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from daqn.checkpoint import Checkpointer, rng_state, set_rng_state
+from daqn.checkpoint import Checkpointer, StopRequest, rng_state, set_rng_state
 from daqn.config import register_configs
 from daqn.logging import RunLogger, write_run_info
 from daqn.metrics import EpisodeTracker, RateMeter
@@ -74,6 +74,10 @@ def next_multiple(frames: int, every: int) -> int:
 def run(cfg: DictConfig, run_dir: Path) -> dict:
     """Train one agent in ``run_dir``; returns the final metrics row."""
     seed_everything(cfg.seed)
+    # Optimizer state of weights that rarely see a gradient decays into subnormal floats, which
+    # x86 CPUs handle ~10x slower: Adam's step grew to 40% of a frame by 400k frames on Toy MR.
+    # Flushing them to zero only changes values below 1.2e-38.
+    torch.set_flush_denormal(True)
     device = resolve_device(cfg.device)
     env, eval_env = build_envs(cfg)
     # Atari counts emulator frames (the paper's 50M); one agent step is frame_skip of them.
@@ -123,52 +127,60 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", disable=not cfg.progress,
                dynamic_ncols=True, file=sys.stdout)
     losses, train_returns, row = [], [], {}
-    try:
-        for batch in collector:
-            frames += batch.numel() * frames_per_step
-            tracker.update(batch)
-            losses += agent.observe(batch)
-            row = {}
-            if frames >= next_eval:
-                eval_reward = agent.evaluate(eval_env, max(cfg.eval.frames // frames_per_step, 1),
-                                             cfg.eval.epsilon)
-                row["eval_reward"] = eval_reward
-                if cfg.logger.video:
-                    record_video(agent, cfg, logger, frames)
-                next_eval = next_multiple(frames, cfg.eval.every_frames)
-            train_returns += tracker.drain_returns()
-            if row or frames >= next_log or frames >= cfg.total_frames:
-                row.update(agent.stats())
-                row.update(fps=meter.rate(frames),
-                           train_reward=np.mean(train_returns) if train_returns else None,
-                           rooms_discovered=len(tracker.rooms),
-                           loss=np.mean(losses) if losses else None)
-                logger.log_scalars(frames, row)
-                losses, train_returns = [], []
-                next_log = next_multiple(frames, cfg.logger.every_frames)
-            if frames >= next_graph:
-                png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
-                if png is not None:
-                    logger.log_image("abstract_graph", png, frames)
-                next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
-            if frames >= next_ckpt:
-                save_checkpoint()
-                next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
-            bar.update(batch.numel() * frames_per_step)
-            bar.set_postfix(rooms=len(tracker.rooms), eval=f"{eval_reward:.2f}", refresh=False)
-            if cfg.stop_at_eval_reward is not None and eval_reward >= cfg.stop_at_eval_reward:
-                break
-    except FloatingPointError as err:
-        bar.close()
-        logger.close()
-        raise SystemExit(
-            f"training stopped at frame {frames}: {err}. The last good checkpoint is kept at "
-            f"{ckpt.path if ckpt.exists() else '(none written yet)'}"
-        ) from err
-    finally:
-        collector.shutdown()
+    with StopRequest() as stop:  # SIGTERM / SIGINT: stop after this batch, with a checkpoint
+        try:
+            for batch in collector:
+                frames += batch.numel() * frames_per_step
+                tracker.update(batch)
+                losses += agent.observe(batch)
+                row = {}
+                if frames >= next_eval:
+                    eval_reward = agent.evaluate(eval_env, max(cfg.eval.frames // frames_per_step, 1),
+                                                 cfg.eval.epsilon)
+                    row["eval_reward"] = eval_reward
+                    if cfg.logger.video:
+                        record_video(agent, cfg, logger, frames)
+                    next_eval = next_multiple(frames, cfg.eval.every_frames)
+                train_returns += tracker.drain_returns()
+                if row or frames >= next_log or frames >= cfg.total_frames:
+                    row.update(agent.stats())
+                    row.update(fps=meter.rate(frames),
+                               train_reward=np.mean(train_returns) if train_returns else None,
+                               rooms_discovered=len(tracker.rooms),
+                               loss=np.mean(losses) if losses else None)
+                    logger.log_scalars(frames, row)
+                    losses, train_returns = [], []
+                    next_log = next_multiple(frames, cfg.logger.every_frames)
+                if frames >= next_graph:
+                    png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
+                    if png is not None:
+                        logger.log_image("abstract_graph", png, frames)
+                    next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
+                if frames >= next_ckpt:
+                    save_checkpoint()
+                    next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
+                bar.update(batch.numel() * frames_per_step)
+                bar.set_postfix(rooms=len(tracker.rooms), eval=f"{eval_reward:.2f}", refresh=False)
+                if cfg.stop_at_eval_reward is not None and eval_reward >= cfg.stop_at_eval_reward:
+                    break
+                if stop.signal:
+                    break
+        except FloatingPointError as err:
+            bar.close()
+            logger.close()
+            raise SystemExit(
+                f"training stopped at frame {frames}: {err}. The last good checkpoint is kept at "
+                f"{ckpt.path if ckpt.exists() else '(none written yet)'}"
+            ) from err
+        finally:
+            collector.shutdown()
     bar.close()
     save_checkpoint()
+    if stop.signal:
+        logger.close()
+        print(f"\n{stop.signal}: stopped at frame {frames}, checkpoint {ckpt.path}; continue with the same "
+              f"command plus resume=true", flush=True)
+        sys.exit(stop.exit_code)
     png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
     logger.close()
     summary = {"frames": frames, "eval_reward": eval_reward, "rooms_discovered": len(tracker.rooms)}

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from benchmarks import run as suite
 from benchmarks.loop_fps import measure_loop_fps
@@ -107,3 +108,16 @@ def test_summarise_run_finds_the_first_solving_frame(tmp_path):
     assert out["frames_to_solve"] == 3000
     assert out["best_eval_reward"] == 1.0 and out["final_eval_reward"] == 0.5
     assert out["max_rooms_discovered"] == 4 and out["frames"] == 4000
+
+
+def test_optimizer_step_benchmark_reports_every_setting_against_the_old_one():
+    from benchmarks.optimizer_step import SETTINGS, measure, synthetic_state
+
+    state = synthetic_state()
+    sq = state[2][2]  # first trunk layer: mostly zero, a fifth subnormal
+    assert 0.7 < float((sq == 0).float().mean()) < 0.8
+    assert 0.1 < float(((sq > 0) & (sq < torch.finfo(torch.float32).tiny)).float().mean()) < 0.3
+    out = measure(state, steps=2, rounds=1)
+    assert set(out["ms_per_step"]) == {f"{k}_flush_{f}" for k, f in SETTINGS}
+    assert out["ratio_over_per_tensor_unflushed"]["per_tensor_flush_False"] == 1.0
+    assert all(v > 0 for v in out["ms_per_step"].values())

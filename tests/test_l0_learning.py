@@ -204,6 +204,10 @@ def test_make_optimizer_defaults_and_errors():
     assert (group["alpha"], group["eps"]) == (0.95, 0.01)
     adam = make_optimizer(params, "Adam", lr=1e-3, eps=1e-8)
     assert isinstance(adam, torch.optim.Adam) and adam.param_groups[0]["eps"] == 1e-8
+    assert adam.defaults["fused"]  # float32 on CPU: the fused kernel
+    as_double = make_optimizer([torch.nn.Parameter(torch.zeros(2, dtype=torch.float64))], "adam")
+    assert not as_double.defaults["fused"]
+    assert not make_optimizer(params, "adam", foreach=True).defaults.get("fused")
     with pytest.raises(ValueError, match="unknown optimizer 'sgd'"):
         make_optimizer(params, "sgd")
 

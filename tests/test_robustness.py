@@ -50,6 +50,31 @@ def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     assert max(gaps) <= 1000 + 32, frames  # nothing lost beyond the interval since the checkpoint
 
 
+def test_sigterm_writes_a_last_checkpoint_and_resume_continues(tmp_path):
+    run_dir = tmp_path / "stopped"
+    # no periodic checkpoint before the signal: everything kept comes from the stop itself
+    overrides = [*QUICK, "total_frames=6000", "checkpoint.every_frames=100000",
+                 "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
+    proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 3:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run finished before it could be stopped"
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, out[-2000:]
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)["frames"]
+    assert 1500 <= saved < 6000
+    assert f"SIGTERM: stopped at frame {saved}" in out and "resume=true" in out
+    resumed = daqn_train(*overrides, "resume=true")
+    assert f"resumed {run_dir} at frame {saved}" in resumed.stdout
+    frames = [int(r["frames"]) for r in read_metrics(run_dir)]
+    assert frames == sorted(set(frames)) and frames[-1] >= 6000
+
+
 def test_same_seed_gives_identical_metrics_for_10k_frames(tmp_path):
     procs = [subprocess.Popen(train_cmd(*QUICK, "total_frames=10000", "device=cpu",
                                         "eval.every_frames=5000", "seed=3", f"hydra.run.dir={tmp_path / str(i)}"),
@@ -82,3 +107,21 @@ def test_two_parallel_envs_keep_one_running_option_each(tmp_path):
                "agent.learner.learning_starts=300", f"hydra.run.dir={tmp_path}")
     rows = read_metrics(tmp_path)
     assert int(rows[-1]["frames"]) >= 1000 and any(r["loss"] for r in rows)
+
+
+def test_stop_request_keeps_ignored_signals_ignored_and_restores_handlers():
+    from daqn.checkpoint import StopRequest
+
+    before_term = signal.getsignal(signal.SIGTERM)
+    before_int = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as under nohup / a background job
+    try:
+        with StopRequest() as stop:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) == stop._handle
+            signal.raise_signal(signal.SIGTERM)
+            assert stop.signal == "SIGTERM" and stop.exit_code == 128 + signal.SIGTERM
+            with pytest.raises(KeyboardInterrupt, match="second SIGTERM"):
+                signal.raise_signal(signal.SIGTERM)
+        assert signal.getsignal(signal.SIGTERM) == before_term
+    finally:
+        signal.signal(signal.SIGINT, before_int)
