@@ -67,6 +67,19 @@ def record_video(agent, cfg: DictConfig, logger: RunLogger, frames: int) -> None
         logger.log_video("eval_video", np.stack(images), frames)
 
 
+def draw_graph_safely(agent, path: Path) -> str | None:
+    """``agent.draw_graph(path)``, where a failing picture warns instead of ending the run.
+
+    Why: a layout dependency missing at 500 abstract states ended a 1M-frame run; the graph is a
+    view of the planner, not part of training.
+    """
+    try:
+        return agent.draw_graph(path)
+    except Exception as err:  # noqa: BLE001 - any plotting failure
+        print(f"warning: abstract graph not drawn ({type(err).__name__}: {err})", file=sys.stderr)
+        return None
+
+
 def next_multiple(frames: int, every: int) -> int:
     return (frames // every + 1) * every
 
@@ -152,7 +165,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                     losses, train_returns = [], []
                     next_log = next_multiple(frames, cfg.logger.every_frames)
                 if frames >= next_graph:
-                    png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
+                    png = draw_graph_safely(agent, run_dir / "plots" / "abstract_graph.png")
                     if png is not None:
                         logger.log_image("abstract_graph", png, frames)
                     next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
@@ -181,7 +194,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         print(f"\n{stop.signal}: stopped at frame {frames}, checkpoint {ckpt.path}; continue with the same "
               f"command plus resume=true", flush=True)
         sys.exit(stop.exit_code)
-    png = agent.draw_graph(run_dir / "plots" / "abstract_graph.png")
+    png = draw_graph_safely(agent, run_dir / "plots" / "abstract_graph.png")
     logger.close()
     summary = {"frames": frames, "eval_reward": eval_reward, "rooms_discovered": len(tracker.rooms)}
     print(f"\nrun finished: {json.dumps(summary)}")

@@ -231,3 +231,22 @@ def test_graph_export_and_png(tmp_path):
     path = draw_graph(planner, tmp_path / "graph.png")
     with open(path, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_graph_of_600_states_draws_without_scipy(tmp_path):
+    """A 500+ state graph crashed a 1M-frame oracle run on the original Toy MR (spring layout -> scipy)."""
+    from daqn.planner.graph import draw_graph, graph_layout, to_networkx
+
+    planner = RMaxPlanner(2, 1)
+    for room in range(24):
+        for sector in range(25):
+            planner.observe_state((room, sector), (False,))
+    g = to_networkx(planner)
+    pos = graph_layout(g)
+    assert len(pos) == 600
+    radius = {room: {round(float(np.hypot(*pos[n])), 6) for n in g.nodes if g.nodes[n]["abstract"][0] == room}
+              for room in range(24)}
+    assert all(len(r) == 1 for r in radius.values())  # one ring per room
+    assert len({next(iter(r)) for r in radius.values()}) == 24
+    with open(draw_graph(planner, tmp_path / "big.png"), "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"

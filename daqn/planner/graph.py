@@ -55,6 +55,23 @@ def to_networkx(planner: RMaxPlanner, describe=None) -> nx.DiGraph:
     return g
 
 
+#: networkx's spring layout needs scipy (not a dependency) from 500 nodes on, and its labels are
+#: unreadable long before: bigger graphs are drawn as rings, one per value of the first attribute
+#: (the location in every shipped abstraction), without labels.
+SPRING_LAYOUT_MAX_NODES = 499
+LABELLED_MAX_NODES = 200
+
+
+def graph_layout(g: nx.DiGraph) -> dict:
+    """Node positions: a spring layout up to :data:`SPRING_LAYOUT_MAX_NODES`, else rings."""
+    if g.number_of_nodes() <= SPRING_LAYOUT_MAX_NODES:
+        return nx.spring_layout(g, seed=0)
+    rings: dict = {}
+    for n in g.nodes:
+        rings.setdefault(g.nodes[n]["abstract"][0], []).append(n)
+    return nx.shell_layout(g, nlist=[rings[k] for k in sorted(rings)])
+
+
 def draw_graph(planner: RMaxPlanner, path_png, describe=None, title: str | None = None) -> str:
     """Draw the abstract graph (node colour = value, edge colour = success rate) to a PNG.
 
@@ -68,10 +85,12 @@ def draw_graph(planner: RMaxPlanner, path_png, describe=None, title: str | None 
     g = to_networkx(planner, describe)
     fig, ax = plt.subplots(figsize=(10, 8), dpi=100)
     if g.number_of_nodes():
-        pos = nx.spring_layout(g, seed=0)
+        pos = graph_layout(g)
         values = [g.nodes[n]["value"] for n in g.nodes]
-        nx.draw_networkx_nodes(g, pos, ax=ax, node_color=values, cmap="viridis", node_size=300)
-        nx.draw_networkx_labels(g, pos, ax=ax, labels={n: g.nodes[n]["label"] for n in g.nodes}, font_size=6)
+        labelled = g.number_of_nodes() <= LABELLED_MAX_NODES
+        nx.draw_networkx_nodes(g, pos, ax=ax, node_color=values, cmap="viridis", node_size=300 if labelled else 30)
+        if labelled:
+            nx.draw_networkx_labels(g, pos, ax=ax, labels={n: g.nodes[n]["label"] for n in g.nodes}, font_size=6)
         rates = [0.0 if math.isnan(d["success_rate"]) else d["success_rate"] for _, _, d in g.edges(data=True)]
         nx.draw_networkx_edges(g, pos, ax=ax, edge_color=rates, edge_cmap=plt.cm.RdYlGn,
                                edge_vmin=0.0, edge_vmax=1.0, arrows=True, width=1.2)
