@@ -70,7 +70,7 @@ def _optimizer(state, fused: bool, seed: int = 0):
         p = torch.nn.Parameter(value.clone())
         p.grad = torch.where(sq > 1e-30, torch.randn(p.shape, generator=g) * 1e-4, torch.zeros(p.shape))
         params.append(p)
-    opt = torch.optim.Adam(params, lr=1e-3, eps=1e-4, fused=fused, foreach=False if not fused else None)
+    opt = torch.optim.Adam(params, lr=1e-3, eps=1e-4, fused=fused, foreach=None if fused else False)
     for p, (_, avg, sq) in zip(params, state):
         opt.state[p] = {"step": torch.tensor(100_000.0), "exp_avg": avg.clone(), "exp_avg_sq": sq.clone()}
     return opt
@@ -79,7 +79,6 @@ def _optimizer(state, fused: bool, seed: int = 0):
 def measure(state, steps: int = 20, rounds: int = 5) -> dict:
     """Median ms per step of each setting over alternating rounds (fresh state copy each round)."""
     times = {f"{kernel}_flush_{flush}": [] for kernel, flush in SETTINGS}
-    previous = torch.is_flush_denormal_enabled() if hasattr(torch, "is_flush_denormal_enabled") else False
     try:
         for _ in range(rounds):
             for kernel, flush in SETTINGS:
@@ -91,7 +90,7 @@ def measure(state, steps: int = 20, rounds: int = 5) -> dict:
                     opt.step()
                 times[f"{kernel}_flush_{flush}"].append((time.process_time() - start) / steps * 1e3)
     finally:
-        torch.set_flush_denormal(previous)
+        torch.set_flush_denormal(False)  # torch's default
     ms = {k: statistics.median(v) for k, v in times.items()}
     base = ms["per_tensor_flush_False"]
     return {"ms_per_step": ms, "ratio_over_per_tensor_unflushed": {k: v / base for k, v in ms.items()},
