@@ -34,6 +34,7 @@ SETTINGS = (("per_tensor", False), ("per_tensor", True), ("fused", False), ("fus
 
 def synthetic_state(seed: int = 0) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """(param, exp_avg, exp_avg_sq) with the zero / subnormal fractions of :data:`SYNTHETIC`."""
+    torch.set_flush_denormal(False)  # a flushing process would store the subnormals as zeros
     g = torch.Generator().manual_seed(seed)
     out = []
     for shape, zero, subnormal in SYNTHETIC:

@@ -77,21 +77,21 @@ class StopRequest:
     """Turns SIGTERM / SIGINT into a request to stop after the current batch.
 
     Why: schedulers (SLURM, a preempted cloud node) send SIGTERM and then wait; the loop checks
-    :attr:`signal` once a batch, writes a last checkpoint and exits, so nothing since the last
+    :attr:`received` once a batch, writes a last checkpoint and exits, so nothing since the last
     periodic checkpoint is lost. A second signal stops at once (``KeyboardInterrupt``). A signal
     the parent set to be ignored (``nohup``, background jobs and SIGINT) stays ignored; outside
     the main thread no handler can be installed and the context does nothing.
 
     Example:
         >>> with StopRequest() as stop:
-        ...     stop.signal is None
+        ...     stop.received is None
         True
     """
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
     def __init__(self):
-        self.signal: str | None = None
+        self.received: str | None = None
         self._previous: dict = {}
 
     def __enter__(self) -> "StopRequest":
@@ -105,14 +105,14 @@ class StopRequest:
         return self
 
     def _handle(self, signum, frame) -> None:
-        if self.signal is not None:
+        if self.received is not None:
             raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping without a checkpoint")
-        self.signal = signal.Signals(signum).name
+        self.received = signal.Signals(signum).name
 
     @property
     def exit_code(self) -> int:
         """The shell's convention for a process ended by the signal: 128 + its number."""
-        return 128 + int(signal.Signals[self.signal]) if self.signal else 0
+        return 128 + int(signal.Signals[self.received]) if self.received else 0
 
     def __exit__(self, *exc) -> None:
         for sig, previous in self._previous.items():

@@ -46,6 +46,17 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def flush_denormals() -> None:
+    """Treat subnormal floats as zero on this CPU thread.
+
+    Why: optimizer state of weights that rarely see a gradient decays into subnormal floats,
+    which x86 CPUs handle ~10x slower; Adam's step grew to 40% of a frame by 400k frames on Toy
+    MR. Only values below 1.2e-38 change. (Kept out of :func:`run`: a ``torch`` global there
+    makes cloudpickle, in Hydra's joblib launcher, try to ship ``torch.backends``.)
+    """
+    torch.set_flush_denormal(True)
+
+
 def build_envs(cfg: DictConfig):
     """The training env (``collector.num_envs`` copies) and a separate evaluation env."""
     extra = {}
@@ -87,10 +98,7 @@ def next_multiple(frames: int, every: int) -> int:
 def run(cfg: DictConfig, run_dir: Path) -> dict:
     """Train one agent in ``run_dir``; returns the final metrics row."""
     seed_everything(cfg.seed)
-    # Optimizer state of weights that rarely see a gradient decays into subnormal floats, which
-    # x86 CPUs handle ~10x slower: Adam's step grew to 40% of a frame by 400k frames on Toy MR.
-    # Flushing them to zero only changes values below 1.2e-38.
-    torch.set_flush_denormal(True)
+    flush_denormals()
     device = resolve_device(cfg.device)
     env, eval_env = build_envs(cfg)
     # Atari counts emulator frames (the paper's 50M); one agent step is frame_skip of them.
@@ -176,7 +184,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                 bar.set_postfix(rooms=len(tracker.rooms), eval=f"{eval_reward:.2f}", refresh=False)
                 if cfg.stop_at_eval_reward is not None and eval_reward >= cfg.stop_at_eval_reward:
                     break
-                if stop.signal:
+                if stop.received:
                     break
         except FloatingPointError as err:
             bar.close()
@@ -189,9 +197,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
             collector.shutdown()
     bar.close()
     save_checkpoint()
-    if stop.signal:
+    if stop.received:
         logger.close()
-        print(f"\n{stop.signal}: stopped at frame {frames}, checkpoint {ckpt.path}; continue with the same "
+        print(f"\n{stop.received}: stopped at frame {frames}, checkpoint {ckpt.path}; continue with the same "
               f"command plus resume=true", flush=True)
         sys.exit(stop.exit_code)
     png = draw_graph_safely(agent, run_dir / "plots" / "abstract_graph.png")

@@ -119,7 +119,7 @@ def test_stop_request_keeps_ignored_signals_ignored_and_restores_handlers():
             assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
             assert signal.getsignal(signal.SIGTERM) == stop._handle
             signal.raise_signal(signal.SIGTERM)
-            assert stop.signal == "SIGTERM" and stop.exit_code == 128 + signal.SIGTERM
+            assert stop.received == "SIGTERM" and stop.exit_code == 128 + signal.SIGTERM
             with pytest.raises(KeyboardInterrupt, match="second SIGTERM"):
                 signal.raise_signal(signal.SIGTERM)
         assert signal.getsignal(signal.SIGTERM) == before_term
