@@ -34,16 +34,19 @@ SETTINGS = (("per_tensor", False), ("per_tensor", True), ("fused", False), ("fus
 
 def synthetic_state(seed: int = 0) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """(param, exp_avg, exp_avg_sq) with the zero / subnormal fractions of :data:`SYNTHETIC`."""
-    torch.set_flush_denormal(False)  # a flushing process would store the subnormals as zeros
+    # subnormals are written as bit patterns: a float conversion would flush them to zero in a
+    # thread that flushes denormals
     g = torch.Generator().manual_seed(seed)
     out = []
     for shape, zero, subnormal in SYNTHETIC:
         u = torch.rand(shape, generator=g)
         sq = torch.rand(shape, generator=g) * 1e-8 + 1e-12
-        sq[u < zero + subnormal] = 1e-40
+        avg = torch.randn(shape, generator=g) * 1e-5
+        tiny = (u >= zero) & (u < zero + subnormal)
+        sq.view(torch.int32)[tiny] = 71_362  # 1e-40
+        avg.view(torch.int32)[tiny] = 7_136  # 1e-41
         sq[u < zero] = 0.0
-        avg = torch.where(sq > 0, torch.randn(shape, generator=g) * 1e-5, torch.zeros(shape))
-        avg[(sq > 0) & (sq < 1e-38)] = 1e-41
+        avg[u < zero] = 0.0
         out.append((torch.randn(shape, generator=g) * 0.05, avg, sq))
     return out
 

@@ -114,9 +114,9 @@ def test_optimizer_step_benchmark_reports_every_setting_against_the_old_one():
     from benchmarks.optimizer_step import SETTINGS, measure, synthetic_state
 
     state = synthetic_state()
-    sq = state[2][2]  # first trunk layer: mostly zero, a fifth subnormal
-    assert 0.7 < float((sq == 0).float().mean()) < 0.8
-    assert 0.1 < float(((sq > 0) & (sq < torch.finfo(torch.float32).tiny)).float().mean()) < 0.3
+    bits = state[2][2].view(torch.int32)  # first trunk layer: mostly zero, a fifth subnormal
+    assert 0.7 < float((bits == 0).float().mean()) < 0.8  # read as bits: a flushing thread reads
+    assert 0.1 < float(((bits > 0) & (bits < 0x00800000)).float().mean()) < 0.3  # subnormals as 0
     out = measure(state, steps=2, rounds=1)
     assert set(out["ms_per_step"]) == {f"{k}_flush_{f}" for k, f in SETTINGS}
     assert out["ratio_over_per_tensor_unflushed"]["per_tensor_flush_False"] == 1.0
