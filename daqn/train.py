@@ -215,9 +215,21 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def main(cfg: DictConfig) -> float:
+def _hydra_main(cfg: DictConfig) -> float:
     summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
     return summary["eval_reward"]
+
+
+def main():
+    """``daqn-train``. The configs live in the repository's top-level ``conf/``, beside the package:
+    an install that is not editable has none, so say so instead of Hydra's missing-directory trace."""
+    chosen = any(arg.startswith(("--config-path", "-cp", "--config-dir", "-cd")) for arg in sys.argv[1:])
+    if not Path(CONF_DIR).is_dir() and not chosen:
+        sys.exit(
+            f"daqn-train: no config directory at {CONF_DIR}. daqn-train reads the repository's conf/; "
+            f"install from a checkout with `pip install -e .` (or `make run`), or pass --config-path DIR"
+        )
+    return _hydra_main()
 
 
 if __name__ == "__main__":

@@ -97,3 +97,29 @@ def test_tuning_file_is_picked_per_env_and_agent(env, agent, expected):
             "action_gap": a.learner.action_gap} == expected
     # `~tuning` gives back the paper's constants
     assert (plain.agent.optim.name, plain.agent.learner.action_gap, plain.agent.planner.m) == ("rmsprop", 0.0, 100)
+
+
+def test_missing_conf_dir_is_a_clear_error(monkeypatch, tmp_path):
+    import daqn.train
+    monkeypatch.setattr(daqn.train, "CONF_DIR", str(tmp_path / "conf"))
+    monkeypatch.setattr(sys, "argv", ["daqn-train"])
+    with pytest.raises(SystemExit) as err:
+        daqn.train.main()
+    assert "pip install -e ." in str(err.value) and str(tmp_path / "conf") in str(err.value)
+
+
+def test_wheel_ships_the_maps(tmp_path):
+    """A non-editable install must still find the bundled maps (package data)."""
+    import shutil
+    import subprocess
+    import zipfile
+    root = Path(__file__).resolve().parent.parent
+    src = tmp_path / "src"
+    shutil.copytree(root / "daqn", src / "daqn", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("setup.cfg", "pyproject.toml", "README.md"):
+        shutil.copy(root / name, src / name)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+                    "-w", str(tmp_path / "dist"), str(src)], check=True, capture_output=True, timeout=240)
+    names = zipfile.ZipFile(next((tmp_path / "dist").glob("daqn-*.whl"))).namelist()
+    maps = sorted(p.name for p in (root / "daqn" / "envs" / "maps").glob("*.txt"))
+    assert maps and all(f"daqn/envs/maps/{m}" in names for m in maps)
