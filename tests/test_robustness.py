@@ -125,3 +125,25 @@ def test_stop_request_keeps_ignored_signals_ignored_and_restores_handlers():
         assert signal.getsignal(signal.SIGTERM) == before_term
     finally:
         signal.signal(signal.SIGINT, before_int)
+
+
+def test_ctrl_c_to_the_process_group_stops_a_parallel_env_run_with_a_checkpoint(tmp_path):
+    """Ctrl-C in a terminal reaches the workers too; the run must still end cleanly and save."""
+    import os
+    run_dir = tmp_path / "interrupted"
+    overrides = [*QUICK, "total_frames=20000", "checkpoint.every_frames=100000", "collector.num_envs=2",
+                 "collector.parallel=true", "agent.learner.learning_starts=300", f"hydra.run.dir={run_dir}"]
+    proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 2:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run finished before it could be stopped"
+    os.killpg(proc.pid, signal.SIGINT)  # what the terminal does: the main process and its workers
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGINT, out[-2000:]
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)["frames"]
+    assert 1000 <= saved < 20000 and f"SIGINT: stopped at frame {saved}" in out

@@ -10,6 +10,8 @@ import functools
 import importlib
 import inspect
 import math
+import multiprocessing
+import signal
 from typing import Mapping
 
 import numpy as np
@@ -218,6 +220,19 @@ def make_env(name: str, num_envs: int | None = None, parallel: bool = False, **o
     return make_atari_env(name, **overrides)
 
 
+def _build_in_worker(create):
+    """Build a ParallelEnv worker's env, the worker deaf to Ctrl-C.
+
+    Ctrl-C in a terminal signals the whole process group: a worker killed by it would leave the
+    main process unable to finish its batch and write the last checkpoint. The main process
+    (``daqn.checkpoint.StopRequest``) stops the run and then closes its workers. TorchRL also
+    calls this in the main process (to read the specs), which must keep hearing Ctrl-C.
+    """
+    if multiprocessing.parent_process() is not None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return create()
+
+
 def _batched(name, num_envs, parallel, overrides):
     if num_envs < 1:
         raise ValueError(f"make_env: num_envs must be >= 1, got {num_envs}")
@@ -225,8 +240,11 @@ def _batched(name, num_envs, parallel, overrides):
     device = overrides.get("device")
     create = functools.partial(make_env, name, **overrides)
     probe = create()  # read the projection once in this process
-    cls = ParallelEnv if parallel else SerialEnv
-    env = cls(num_envs, create, device=device)
+    if parallel:
+        # daemon workers end with the main process, even when it is stopped by force
+        env = ParallelEnv(num_envs, functools.partial(_build_in_worker, create), device=device, daemon=True)
+    else:
+        env = SerialEnv(num_envs, create, device=device)
     if seed is not None:
         env.set_seed(seed)
     env.projection, env.abstraction = probe.projection, probe.abstraction
