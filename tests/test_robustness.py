@@ -50,19 +50,25 @@ def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     assert max(gaps) <= 1000 + 32, frames  # nothing lost beyond the interval since the checkpoint
 
 
+def _start_and_wait_for_rows(overrides, run_dir, rows, **popen):
+    """Start ``daqn-train`` in the background and return once it has logged ``rows`` metric rows."""
+    proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **popen)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= rows:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run finished before it could be stopped"
+    return proc
+
+
 def test_sigterm_writes_a_last_checkpoint_and_resume_continues(tmp_path):
     run_dir = tmp_path / "stopped"
     # no periodic checkpoint before the signal: everything kept comes from the stop itself
     overrides = [*QUICK, "total_frames=6000", "checkpoint.every_frames=100000",
                  "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
-    proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 3:
-            break
-        time.sleep(0.2)
-    assert proc.poll() is None, "the run finished before it could be stopped"
+    proc = _start_and_wait_for_rows(overrides, run_dir, rows=3)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, out[-2000:]
@@ -133,15 +139,9 @@ def test_ctrl_c_to_the_process_group_stops_a_parallel_env_run_with_a_checkpoint(
     run_dir = tmp_path / "interrupted"
     overrides = [*QUICK, "total_frames=20000", "checkpoint.every_frames=100000", "collector.num_envs=2",
                  "collector.parallel=true", "agent.learner.learning_starts=300", f"hydra.run.dir={run_dir}"]
-    proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 2:
-            break
-        time.sleep(0.2)
-    assert proc.poll() is None, "the run finished before it could be stopped"
+    # its own process group, Ctrl-C heard (a background shell would hand it down ignored)
+    proc = _start_and_wait_for_rows(overrides, run_dir, rows=2, start_new_session=True,
+                                    preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal does: the main process and its workers
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGINT, out[-2000:]
