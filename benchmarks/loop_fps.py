@@ -125,7 +125,8 @@ class DQNLoop:
         explore = EGreedyModule(spec, eps_init=1.0, eps_end=0.01, annealing_num_steps=100_000)
         self.explore = explore
         policy = TensorDictSequential(self.actor, explore)
-        self.collector = Collector(self.env, policy, frames_per_batch=frames_per_batch, total_frames=-1)
+        self.collector = Collector(self.env, policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                                   auto_register_policy_transforms=False)
         self.replay = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=BATCH_SIZE)
         self.loss = DQNLoss(self.actor, delay_value=True, double_dqn=True, action_space=spec)
         self.loss.make_value_estimator(gamma=0.99)

@@ -10,7 +10,10 @@ from cli import daqn_train, read_metrics  # noqa: E402
 
 def train(tmp_path, *overrides):
     run_dir = tmp_path / "run"
-    daqn_train(*overrides, "progress=false", f"hydra.run.dir={run_dir}")
+    proc = daqn_train(*overrides, "progress=false", f"hydra.run.dir={run_dir}")
+    # no deprecation notices from TorchRL: what it says will change must not change our runs
+    torchrl_notices = [line for line in proc.stderr.splitlines() if "torchrl" in line and "FutureWarning" in line]
+    assert not torchrl_notices, torchrl_notices
     return read_metrics(run_dir)
 
 

@@ -95,8 +95,10 @@ class DDQNAgent:
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int):
+        # the policy is not recurrent: no InitTracker / primer (TorchRL 0.16 would add one by default)
         self.collector = Collector(env, self.policy, frames_per_batch=frames_per_batch,
-                                   total_frames=total_frames if total_frames > 0 else -1)
+                                   total_frames=total_frames if total_frames > 0 else -1,
+                                   auto_register_policy_transforms=False)
         return self.collector
 
     def _as_option_batch(self, batch: TensorDictBase) -> TensorDictBase:
@@ -117,7 +119,8 @@ class DDQNAgent:
         self.schedule.fixed = self.eval_epsilon if epsilon is None else epsilon
         policy = self.policy if on_step is None else TensorDictSequential(StepHook(on_step), self.policy)
         try:
-            collector = Collector(env, policy, frames_per_batch=min(frames, 1000), total_frames=frames)
+            collector = Collector(env, policy, frames_per_batch=min(frames, 1000), total_frames=frames,
+                                  auto_register_policy_transforms=False)
             result = mean_eval_return(collector)
             collector.shutdown()
         finally:
