@@ -84,3 +84,24 @@ def test_oracle_rejects_envs_without_grid_api():
 
     with pytest.raises(TypeError, match="gymnasium env"):
         OracleL0(ChainEnv())
+
+
+def test_evaluation_leaves_the_planner_as_it_was():
+    """Evaluation frames are not training frames: nothing seen in them may reach the L1 model."""
+    import pickle
+
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from daqn.train import CONF_DIR, build_envs
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        cfg = compose("config", overrides=["agent.l0=oracle", "agent.name=daqn_oracle"])
+    env, eval_env = build_envs(cfg)
+    agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+    for _, batch in zip(range(10), agent.make_collector(env, 100, 1000)):
+        agent.observe(batch)
+    before = pickle.dumps(agent.planner.state_dict())
+    runs_before = agent.planner.option_runs
+    agent.evaluate(eval_env, 3000)
+    assert agent.planner.option_runs == runs_before
+    assert pickle.dumps(agent.planner.state_dict()) == before

@@ -6,6 +6,8 @@ and the learner. Evaluation runs the same planner greedily over known options, L
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -112,7 +114,10 @@ class DAQNAgent:
     def evaluate(self, env, frames: int, epsilon: float = 0.01, on_step=None) -> float:
         """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``.
 
-        ``on_step(tensordict)`` is called before every action (video recording).
+        The planner is left exactly as it was (model, explore counts, RNG): evaluation frames are
+        not training frames, so nothing seen in them may feed the L1 model, and training does not
+        depend on how often it is evaluated. ``on_step(tensordict)`` is called before every
+        action (video recording).
         """
         if self.learner is not None:
             self._eval_epsilon.epsilon = epsilon
@@ -122,7 +127,11 @@ class DAQNAgent:
         collector = PlannerCollector(env, policy, self.planner,
                                      frames_per_batch=min(frames, 500), total_frames=frames,
                                      step_cap=self.step_cap, evaluate=True)
-        return mean_eval_return(collector)
+        before = copy.deepcopy(self.planner.state_dict())
+        try:
+            return mean_eval_return(collector)
+        finally:
+            self.planner.load_state_dict(before)
 
     def stats(self) -> dict:
         s = self.planner.stats()
