@@ -40,6 +40,7 @@ class AtariEnvConfig:
     repeat_action_probability: float = 0.0
     frame_stack: int = 4
     single_life: bool = False
+    life_loss_ends_option: bool = True
     step_cap: int = 500
     max_episode_frames: int = 108_000
     abstraction: Optional[Any] = None

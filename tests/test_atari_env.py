@@ -70,12 +70,16 @@ def test_noop_starts_seeded_and_reproducible():
     assert torch.equal(env.reset()["ram"], first)
 
 
-def test_life_loss_ends_option_but_not_episode():
-    steps = play(make_atari_env("montezuma", seed=0), MR_LADDER_DOWN + MR_FALL_TO_DEATH)
+@pytest.mark.parametrize("ends_option", [True, False])
+def test_life_loss_ends_option_but_not_episode(ends_option):
+    env = make_atari_env("montezuma", seed=0, life_loss_ends_option=ends_option)
+    steps = play(env, MR_LADDER_DOWN + MR_FALL_TO_DEATH)
     lost = [i for i, s in enumerate(steps) if bool(s["life_lost"])]
     assert len(lost) == 1
     s = steps[lost[0]]
-    assert int(s["lives"]) == 5 and bool(s["option_done"])
+    # the abstract state is frozen through the death, so only the flag can end the option here
+    assert torch.equal(s["abstract"], steps[lost[0] - 1]["abstract"])
+    assert int(s["lives"]) == 5 and bool(s["option_done"]) == ends_option
     assert not any(bool(t["done"]) for t in steps)  # the game goes on with 5 lives
 
 

@@ -174,13 +174,16 @@ def make_atari_gym_env(game: str, frame_skip: int = 4, noop_max: int = 30, repea
 
 def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_action_probability: float = 0.0,
                    frame_stack: int = 4, single_life: bool = False, step_cap: int = 500, seed=None,
-                   device="cpu", max_episode_frames: int = 108_000, abstraction=None, render_mode=None):
+                   device="cpu", max_episode_frames: int = 108_000, abstraction=None, render_mode=None,
+                   life_loss_ends_option: bool = True):
     """TorchRL env of an Atari game with 4-frame stack, RAM abstraction and option signal.
 
     Writes ``observation`` uint8 ``[frame_stack, 84, 84]``, the true-state keys ``ram``,
     ``ram_stable``, ``lives``, ``room``, ``life_lost``, then ``abstract`` / ``predicates``
     and ``("next", "option_reward"/"option_done"/"option_truncated")``. A life loss ends the
-    running option (``life_lost`` is the option signal's life-loss key).
+    running option (``life_lost`` is the option signal's life-loss key) unless
+    ``life_loss_ends_option=False``: then only game over and a change of abstract state end it,
+    the paper's L0 terminal set (the option runs on through the respawn).
 
     Args:
         game: "montezuma" or "venture".
@@ -225,7 +228,7 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
         UnsqueezeTransform(dim=-3, in_keys=["observation"]),
         CatFrames(N=int(frame_stack), dim=-3, in_keys=["observation"]),
         AbstractStateTransform(projection),
-        OptionSignalTransform(step_cap=step_cap, life_lost_key="life_lost"),
+        OptionSignalTransform(step_cap=step_cap, life_lost_key="life_lost" if life_loss_ends_option else None),
     ))
     env.abstraction = projection.spec
     env.projection = projection
