@@ -195,7 +195,7 @@ def test_heads_and_capacity_error():
     planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, (0, 1, 0, 0),
                    predicates((0, 1, 0, 0)), False)
     assert planner.choice_for(a, predicates(a), 1).head == 2
-    with pytest.raises(RuntimeError, match="head_capacity=3"):
+    with pytest.raises(RuntimeError, match=r"head_capacity=3 .*agent\.network\.head_capacity=6"):
         planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, (0, 0, 1, 0),
                        predicates((0, 0, 1, 0)), False)
 

@@ -81,9 +81,10 @@ def test_unknown_env_lists_the_choices(tmp_path):
 
 
 @pytest.mark.parametrize("env, agent, expected", [
-    ("four_rooms", "daqn", {"m": 20, "n_explore": 50, "optim": "adam", "action_gap": 0.5}),
-    ("toy_mr", "daqn", {"m": 100, "n_explore": 100, "optim": "adam", "action_gap": 0.5}),
-    ("montezuma", "daqn", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0}),
+    ("four_rooms", "daqn", {"m": 20, "n_explore": 50, "optim": "adam", "action_gap": 0.5, "heads": 300}),
+    ("toy_mr", "daqn", {"m": 100, "n_explore": 100, "optim": "adam", "action_gap": 0.5, "heads": 300}),
+    ("montezuma", "daqn", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0, "heads": 2000}),
+    ("venture", "daqn", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0, "heads": 2000}),
 ])
 def test_tuning_file_is_picked_per_env_and_agent(env, agent, expected):
     from hydra import compose, initialize_config_dir
@@ -94,7 +95,7 @@ def test_tuning_file_is_picked_per_env_and_agent(env, agent, expected):
         plain = compose("config", overrides=[f"env={env}", f"agent={agent}", "~tuning"])
     a = cfg.agent
     assert {"m": a.planner.m, "n_explore": a.planner.n_explore, "optim": a.optim.name,
-            "action_gap": a.learner.action_gap} == expected
+            "action_gap": a.learner.action_gap, "heads": a.network.head_capacity} == expected
     # `~tuning` gives back the paper's constants
     assert (plain.agent.optim.name, plain.agent.learner.action_gap, plain.agent.planner.m) == ("rmsprop", 0.0, 100)
 

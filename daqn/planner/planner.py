@@ -191,9 +191,9 @@ class RMaxPlanner:
         if k + 1 >= self.head_capacity:
             raise RuntimeError(
                 f"RMaxPlanner: discovering option {k} needs L0 head {k + 1}, but head_capacity="
-                f"{self.head_capacity} allows heads 0..{self.head_capacity - 1}; raise head_capacity "
-                f"(planner and Q-network heads together, e.g. agent.head_capacity="
-                f"{2 * self.head_capacity})"
+                f"{self.head_capacity} allows heads 0..{self.head_capacity - 1}; raise it for the planner "
+                f"and the Q-network together, e.g. agent.network.head_capacity={2 * self.head_capacity} "
+                f"(a new run: a checkpoint keeps the capacity it was made with)"
             )
         return self.model.add_option(diff, predicates)
 
