@@ -1,7 +1,7 @@
 # @package _global_
 # Picked automatically for env=four_rooms agent=daqn (the default job), sized for 2 CPU cores.
-# The paper's constants are m = N_explore = 100, RMSProp lr 2.5e-4, a target copy every 30k steps:
-# `daqn-train ~tuning` drops this file and runs exactly those.
+# Without it (`daqn-train ~tuning`): the paper's m = N_explore = 100 and DQN's L0 constants
+# (Mnih et al. 2015: RMSProp lr 2.5e-4, a target copy every 30k steps, replay 1M).
 agent:
   planner:
     m: 20          # tries before an option is known (paper: 100)
