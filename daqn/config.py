@@ -23,7 +23,7 @@ class GridEnvConfig:
     sector_file: Optional[str] = None
     obs_mode: str = "grid"
     lives: int = 1
-    max_steps: int = 10_000
+    max_steps: Optional[int] = 10_000  # null: no limit
     repeat_action_probability: float = 0.0
     step_cap: int = 500
     abstraction: Optional[Any] = None

@@ -138,6 +138,11 @@ def test_max_steps_truncates(make):
     assert not env.step(LEFT)[3]
 
 
+def test_no_step_limit_without_max_steps(make):
+    env, _ = make("0 0 2 1\nS0\n", max_steps=None)
+    assert not any(env.step(LEFT)[3] for _ in range(20_000))
+
+
 def test_missing_bottom_rows_are_unreachable(make):
     env, _ = make("0 0 3 3\n1S1\n")
     _, _, _, _, info = env.step(DOWN)

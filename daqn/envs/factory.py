@@ -29,7 +29,8 @@ __all__ = ["make_env", "wrap_with_abstraction", "resolve_projection", "ENV_NAMES
 GRID_IDS = {"four_rooms": "daqn/FourRooms-v0", "toy_mr": "daqn/ToyMR-v0"}
 ATARI_GAMES = ("montezuma", "venture")
 ENV_NAMES = tuple(GRID_IDS) + ATARI_GAMES
-#: grid-world keyword arguments forwarded to ``gymnasium.make`` (``None`` = env default)
+#: grid-world keyword arguments forwarded to ``gymnasium.make`` (``None`` = env default; for
+#: ``max_steps``, no limit)
 GRID_KWARGS = ("map_file", "sector_file", "obs_mode", "lives", "max_steps", "repeat_action_probability")
 
 
@@ -169,7 +170,8 @@ def _grid_env(name, seed=None, device=None, step_cap=500, abstraction=None, use_
     if env_id not in gym.registry:
         importlib.import_module("daqn.envs.gridworld.env")
     env_kwargs.setdefault("obs_mode", "grid")
-    kwargs = {k: v for k, v in env_kwargs.items() if v is not None}
+    # None means "the env's default", except max_steps=None: no step limit (the paper's Toy MR)
+    kwargs = {k: v for k, v in env_kwargs.items() if v is not None or k == "max_steps"}
     base = GymEnv(env_id, device=device, categorical_action_encoding=categorical_action_encoding, **kwargs)
     from daqn.abstraction.gridworld import GridWorldProjection
 
@@ -191,7 +193,8 @@ def make_env(name: str, num_envs: int | None = None, parallel: bool = False, **o
             worker holding its own transforms.
         parallel: use ``ParallelEnv`` (worker processes) instead of ``SerialEnv``.
         **overrides: grid worlds accept ``map_file``, ``sector_file``, ``obs_mode`` ("grid"),
-            ``lives``, ``max_steps``, ``repeat_action_probability`` (to ``gymnasium.make``), and
+            ``lives``, ``max_steps`` (``None``: no limit), ``repeat_action_probability`` (to
+            ``gymnasium.make``), and
             ``seed``, ``device``, ``step_cap`` (500), ``abstraction`` (projection instance,
             class, dotted path or Hydra node), ``use_sectors``, ``categorical_action_encoding``.
             Atari names forward everything to ``daqn.envs.atari.make_atari_env``.

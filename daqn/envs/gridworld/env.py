@@ -12,7 +12,7 @@ Rules (the original DAQN dynamics, edge cases decided here):
 * A trap: the agent does not move and loses a life; with lives left it is put back on the cell
   where it entered the current room; at 0 lives the episode terminates.
 * Entering the goal room gives reward 1 and terminates. There is no other reward.
-* ``max_steps`` steps without termination -> ``truncated=True``.
+* ``max_steps`` steps without termination -> ``truncated=True`` (``None``: no limit, the paper's Toy MR).
 * Sticky actions: with ``repeat_action_probability`` p the previous action is repeated (RNG
   seeded by ``reset(seed=...)``).
 
@@ -21,6 +21,7 @@ The true state is in ``info`` at reset and every step (see docs/architecture.md)
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import NamedTuple
 
@@ -71,7 +72,7 @@ class GridWorldEnv(gym.Env):
         sector_file: optional sector file; gives ``info["sector"]`` (else -1).
         obs_mode: ``"grid"`` (uint8 [6, H, W] 0/1 planes) or ``"pixels"`` (uint8 [84, 84]).
         lives: lives at reset (>= 1).
-        max_steps: step cap of an episode (truncation).
+        max_steps: step cap of an episode (truncation); ``None`` for none.
         repeat_action_probability: sticky-action probability in [0, 1).
         render_mode: None or ``"rgb_array"``.
 
@@ -85,13 +86,13 @@ class GridWorldEnv(gym.Env):
     VIEW_CACHE_SIZE = 100_000
 
     def __init__(self, map_file=None, sector_file=None, obs_mode: str = "grid", lives: int = 1,
-                 max_steps: int = 10_000, repeat_action_probability: float = 0.0, render_mode=None):
+                 max_steps: int | None = 10_000, repeat_action_probability: float = 0.0, render_mode=None):
         if obs_mode not in ("grid", "pixels"):
             raise ValueError(f"GridWorldEnv: obs_mode must be 'grid' or 'pixels', got {obs_mode!r}")
         if int(lives) < 1:
             raise ValueError(f"GridWorldEnv: lives must be >= 1, got {lives}")
-        if int(max_steps) < 1:
-            raise ValueError(f"GridWorldEnv: max_steps must be >= 1, got {max_steps}")
+        if max_steps is not None and int(max_steps) < 1:
+            raise ValueError(f"GridWorldEnv: max_steps must be >= 1 or None (no limit), got {max_steps}")
         if not 0.0 <= float(repeat_action_probability) < 1.0:
             raise ValueError(f"GridWorldEnv: repeat_action_probability must be in [0, 1), got {repeat_action_probability}")
         if render_mode not in (None, "rgb_array"):
@@ -100,7 +101,7 @@ class GridWorldEnv(gym.Env):
         self.sector_file = str(sector_file) if sector_file is not None else None
         self.obs_mode = obs_mode
         self.start_lives = int(lives)
-        self.max_steps = int(max_steps)
+        self.max_steps = math.inf if max_steps is None else int(max_steps)
         self.repeat_action_probability = float(repeat_action_probability)
         self.render_mode = render_mode
 
