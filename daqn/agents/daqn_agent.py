@@ -42,9 +42,14 @@ class HeadAllocator(TensorDictModuleBase):
 
 
 class EvalEpsilon(TensorDictModuleBase):
-    """Caps the planner's per-option epsilon during evaluation (the paper evaluates at 0.01)."""
+    """Caps the planner's per-option epsilon during evaluation (the paper evaluates at 0.01).
 
-    in_keys = ["epsilon"]
+    Explore runs (head 0, where evaluation falls back when a state has no known option) stay
+    random, as in training and under the oracle L0: head 0 is never rewarded, so acting on it
+    greedily would only walk into a wall.
+    """
+
+    in_keys = ["epsilon", "option"]
     out_keys = ["epsilon"]
 
     def __init__(self, epsilon: float):
@@ -52,7 +57,9 @@ class EvalEpsilon(TensorDictModuleBase):
         self.epsilon = float(epsilon)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set("epsilon", tensordict.get("epsilon").clamp(max=self.epsilon))
+        eps = tensordict.get("epsilon")
+        explore = tensordict.get("option").reshape(eps.shape) == 0
+        tensordict.set("epsilon", torch.where(explore, eps, eps.clamp(max=self.epsilon)))
         return tensordict
 
 
