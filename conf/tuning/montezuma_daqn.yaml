@@ -1,8 +1,4 @@
 # @package _global_
-# Picked automatically for env=montezuma agent=daqn. Not a paper constant but a size: the paper expects
-# "hundreds or thousands" of L0 AMDPs on Atari, and a checkpoint keeps the head capacity it was
-# made with, so a 50M-frame run should not start with the grid worlds' 300. 2,000 heads of 18
-# actions on 512 features are 18M parameters (74 MB); updates step only the heads in use.
-agent:
-  network:
-    head_capacity: 2000
+# Picked automatically for env=montezuma agent=daqn: the Atari L0 head capacity (atari_daqn.yaml).
+defaults:
+  - atari_daqn

@@ -6,8 +6,6 @@ and the learner. Evaluation runs the same planner greedily over known options, L
 """
 from __future__ import annotations
 
-import copy
-
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -134,7 +132,7 @@ class DAQNAgent:
         collector = PlannerCollector(env, policy, self.planner,
                                      frames_per_batch=min(frames, 500), total_frames=frames,
                                      step_cap=self.step_cap, evaluate=True)
-        before = copy.deepcopy(self.planner.state_dict())
+        before = self.planner.state_dict()  # a snapshot: fresh lists, arrays and dicts
         try:
             return mean_eval_return(collector)
         finally:
