@@ -25,6 +25,7 @@ from daqn.checkpoint import Checkpointer, StopRequest, rng_state, set_rng_state
 from daqn.config import register_configs
 from daqn.logging import RunLogger, write_run_info
 from daqn.metrics import EpisodeTracker, RateMeter
+from daqn.planner.planner import HeadCapacityError
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 METRIC_COLUMNS = [
@@ -186,7 +187,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                     break
                 if stop.received:
                     break
-        except FloatingPointError as err:
+        except (FloatingPointError, HeadCapacityError) as err:
             bar.close()
             logger.close()
             raise SystemExit(

@@ -118,14 +118,14 @@ def test_exit_head_learns_to_reach_the_exit():
     assert after >= 0.8, f"exit head reached the exit in only {after:.0%} of greedy runs"
 
 
-def make_learner(seed=0, **kw):
+def make_learner(seed=0, capacity=4, optimizer="rmsprop", **kw):
     torch.manual_seed(seed)
-    q_module = make_q_module(GridMLP((3, SIZE, SIZE), hidden=(32,)), num_actions=4, capacity=4)
+    q_module = make_q_module(GridMLP((3, SIZE, SIZE), hidden=(32,)), num_actions=4, capacity=capacity)
     q_module.module.ensure_heads(2)
     loss = DDQNMMCLoss(q_module, gamma=GAMMA, beta=0.1)
     settings = dict(batch_size=8, update_every=4, learning_starts=100, target_update_every=50)
     settings.update(kw)
-    return DQNLearner(loss, make_optimizer(loss.parameters(), "rmsprop", lr=1e-3), **settings)
+    return DQNLearner(loss, make_optimizer(loss.parameters(), optimizer, lr=1e-3), **settings)
 
 
 def random_replay(n, seed=0):
@@ -194,6 +194,38 @@ def test_state_dict_roundtrip_resumes_identically():
     torch.manual_seed(7)
     b = resumed.step(replay, 23)
     assert a == b and a["updates"] == 6
+
+
+@pytest.mark.parametrize("optimizer", ["rmsprop", "adam"])
+def test_resume_into_a_larger_head_capacity(optimizer):
+    replay = random_replay(150)
+    learner = make_learner(optimizer=optimizer)
+    learner.step(replay, 130)
+    checkpoint = io.BytesIO()
+    torch.save(learner.state_dict(), checkpoint)  # a real file's copy: no tensor shared with `learner`
+    checkpoint.seek(0)
+    state = torch.load(checkpoint)
+    grown = make_learner(seed=1, capacity=8, optimizer=optimizer)
+    fresh_rows = grown.loss_module.value_network.module.head_weight.detach()[4:].clone()
+    grown.load_state_dict(state)
+    net = grown.loss_module.value_network.module
+    assert net.capacity == 8 and net.head_weight.shape[0] == 8 and net.num_heads == 2
+    assert torch.equal(net.head_weight.detach()[:4], learner.loss_module.value_network.module.head_weight.detach())
+    assert torch.equal(net.head_weight.detach()[4:], fresh_rows)  # added heads: this learner's init
+    target = grown.loss_module.target_value_network_params
+    assert target["module", "head_bias"].shape == (8, 4)
+    for moments in grown.optimizer.state.values():
+        for v in moments.values():
+            if torch.is_tensor(v) and v.dim() and v.shape[0] == 8:
+                assert not v[4:].any()  # added heads start with zero optimizer state
+    torch.manual_seed(7)
+    a = learner.step(replay, 23)
+    torch.manual_seed(7)
+    b = grown.step(replay, 23)
+    assert a == b and a["updates"] == 6  # the added heads change nothing until they are used
+    net.ensure_heads(6)  # the point of growing: heads the old capacity did not have
+    with pytest.raises(ValueError, match=r"head_capacity can only grow on resume"):
+        make_learner(capacity=2, optimizer=optimizer).load_state_dict(state)
 
 
 def test_make_optimizer_defaults_and_errors():

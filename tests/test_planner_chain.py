@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from daqn.planner import EXPLORE, RMaxPlanner
+from daqn.planner.planner import HeadCapacityError
 
 sys.path.insert(0, os.path.dirname(__file__))  # tests/chain_mdp.py, however pytest imports us
 from chain_mdp import (DOOR_ROOM, KEY_ROOM, START_ROOM, is_goal, predicates, reachable_states,  # noqa: E402
@@ -195,7 +196,7 @@ def test_heads_and_capacity_error():
     planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, (0, 1, 0, 0),
                    predicates((0, 1, 0, 0)), False)
     assert planner.choice_for(a, predicates(a), 1).head == 2
-    with pytest.raises(RuntimeError, match=r"head_capacity=3 .*agent\.network\.head_capacity=6"):
+    with pytest.raises(HeadCapacityError, match=r"head_capacity=3 .*agent\.network\.head_capacity=6"):
         planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, (0, 0, 1, 0),
                        predicates((0, 0, 1, 0)), False)
 

@@ -4,6 +4,8 @@ from pathlib import Path
 
 import pytest
 
+from daqn.checkpoint import load
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cli import daqn_train, read_metrics  # noqa: E402
 
@@ -58,6 +60,23 @@ def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):
     assert frames == sorted(set(frames)) and frames[-1] >= 3000
     assert rows[: len(first)] == first  # earlier rows kept as they were
     assert int(rows[len(first)]["frames"]) > int(first[-1]["frames"])
+
+
+def test_running_out_of_heads_stops_cleanly_and_resumes_with_more(tmp_path):
+    small = [o for o in SMALL if not o.startswith("total_frames")]
+    proc = daqn_train(*small, "total_frames=4000", "agent.network.head_capacity=4",
+                      f"hydra.run.dir={tmp_path}", check=False)
+    assert proc.returncode != 0
+    assert "agent.network.head_capacity=8" in proc.stderr and "resume=true" in proc.stderr
+    assert str(tmp_path / "checkpoint.pt") in proc.stderr and "Traceback" not in proc.stderr
+    stopped_at = int(read_metrics(tmp_path)[-1]["frames"])
+    proc = daqn_train(*small, f"total_frames={stopped_at + 1000}", "agent.network.head_capacity=32",
+                      "resume=true", f"hydra.run.dir={tmp_path}")
+    assert "resumed" in proc.stdout
+    assert int(read_metrics(tmp_path)[-1]["frames"]) >= stopped_at + 1000
+    learner = load(tmp_path / "checkpoint.pt")["agent"]["learner"]
+    assert learner["loss_module"]["value_network_params.module.head_weight"].shape[0] == 32
+    assert learner["num_heads"][0] >= 3  # the heads from before the stop came along
 
 
 def test_multirun_runs_each_job_in_its_own_directory(tmp_path):

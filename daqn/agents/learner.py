@@ -250,7 +250,47 @@ class DQNLearner:
             "frames_since_target": self._frames_since_target,
         }
 
+    @staticmethod
+    def _grown(saved: dict, current: dict) -> dict:
+        """``saved`` with each head tensor padded by ``current``'s rows beyond the saved capacity."""
+        out = dict(saved)
+        for key, value in saved.items():
+            now = current.get(key)
+            if not (key.endswith(("head_weight", "head_bias")) and torch.is_tensor(value) and now is not None):
+                continue
+            if value.shape[1:] != now.shape[1:] or value.shape[0] > now.shape[0]:
+                raise ValueError(
+                    f"DQNLearner.load_state_dict: checkpoint {key} has shape {tuple(value.shape)}, this "
+                    f"learner {tuple(now.shape)}; head_capacity can only grow on resume "
+                    f"(agent.network.head_capacity >= {value.shape[0]}) and the rest of the network must match"
+                )
+            if value.shape[0] < now.shape[0]:
+                out[key] = torch.cat([value.to(now.dtype), now[value.shape[0]:].detach().clone()])
+        return out
+
+    def _grown_optimizer(self, saved: dict) -> dict:
+        """Optimizer state with zero rows added where a head parameter grew (see ``_grown``)."""
+        shapes = [p.shape for group in self.optimizer.param_groups for p in group["params"]]
+
+        def pad(value, shape):
+            short = (torch.is_tensor(value) and value.dim() == len(shape) > 0
+                     and value.shape[1:] == shape[1:] and value.shape[0] < shape[0])
+            return torch.cat([value, value.new_zeros((shape[0] - value.shape[0], *shape[1:]))]) if short else value
+
+        state = {index: {k: pad(v, shapes[index]) for k, v in entry.items()} if index < len(shapes) else entry
+                 for index, entry in saved["state"].items()}
+        return {**saved, "state": state}
+
     def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; a larger ``head_capacity`` than the checkpoint's is allowed.
+
+        Why: a long run can outgrow its heads (the capacity error says so), and restarting it
+        from zero would waste days. The saved heads fill the first rows; the added rows keep
+        this learner's fresh initialisation and start with zero optimizer state, exactly like a
+        head that was never used.
+        """
+        state = {**state, "loss_module": self._grown(state["loss_module"], self.loss_module.state_dict()),
+                 "optimizer": self._grown_optimizer(state["optimizer"])}
         self.loss_module.load_state_dict(state["loss_module"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.target_updater.load_state_dict(state["target_updater"])

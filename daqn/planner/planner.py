@@ -28,6 +28,10 @@ from daqn.planner.value_iteration import ValueIteration
 EXPLORE = -1  # option id of a state's explore option
 
 
+class HeadCapacityError(RuntimeError):
+    """L1 discovered more options than the L0 network has heads (``agent.network.head_capacity``)."""
+
+
 @dataclass
 class OptionChoice:
     """One option run chosen by the planner (what L0 needs, and what ``record`` needs back)."""
@@ -189,11 +193,12 @@ class RMaxPlanner:
             return o
         k = self.model.num_options
         if k + 1 >= self.head_capacity:
-            raise RuntimeError(
+            raise HeadCapacityError(
                 f"RMaxPlanner: discovering option {k} needs L0 head {k + 1}, but head_capacity="
                 f"{self.head_capacity} allows heads 0..{self.head_capacity - 1}; raise it for the planner "
                 f"and the Q-network together, e.g. agent.network.head_capacity={2 * self.head_capacity} "
-                f"(a new run: a checkpoint keeps the capacity it was made with)"
+                f"(a stopped run resumes from its checkpoint with the larger value: same command plus "
+                f"resume=true)"
             )
         return self.model.add_option(diff, predicates)
 
