@@ -126,22 +126,31 @@ def _float(cell: str) -> float:
 
 
 def summarise_run(metrics_csv: Path, solve_reward: float = 1.0) -> dict:
-    """First frame with ``eval_reward >= solve_reward``, final/best eval reward, most rooms."""
+    """First frame with ``eval_reward >= solve_reward``, final/best eval reward, most rooms.
+
+    Also the two series the results tables quote: ``rooms_first_at`` (the first logged frame
+    at which each new room count was reached, keys are counts) and ``eval_rewards`` (frame ->
+    evaluation reward), so a table can be read off the summary instead of the CSV.
+    """
     frames_solved, last_eval, best_eval, rooms, frames = None, math.nan, math.nan, 0, 0
+    rooms_first_at, evals = {}, {}
     with open(metrics_csv, newline="") as f:
         for row in csv.DictReader(f):
             frames = int(_float(row.get("frames")) or 0)
             reward = _float(row.get("eval_reward"))
             if not math.isnan(reward):
+                evals[frames] = reward
                 last_eval = reward
                 best_eval = reward if math.isnan(best_eval) else max(best_eval, reward)
                 if frames_solved is None and reward >= solve_reward:
                     frames_solved = frames
             r = _float(row.get("rooms_discovered"))
-            if not math.isnan(r):
-                rooms = max(rooms, int(r))
+            if not math.isnan(r) and int(r) > rooms:
+                rooms = int(r)
+                rooms_first_at[rooms] = frames
     return {"run": str(metrics_csv.parent), "frames": frames, "frames_to_solve": frames_solved,
-            "final_eval_reward": last_eval, "best_eval_reward": best_eval, "max_rooms_discovered": rooms}
+            "final_eval_reward": last_eval, "best_eval_reward": best_eval, "max_rooms_discovered": rooms,
+            "rooms_first_at": rooms_first_at, "eval_rewards": evals}
 
 
 def summarise(exp: Experiment, root: Path, solve_reward: float = 1.0) -> dict:

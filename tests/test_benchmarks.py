@@ -108,6 +108,8 @@ def test_summarise_run_finds_the_first_solving_frame(tmp_path):
     assert out["frames_to_solve"] == 3000
     assert out["best_eval_reward"] == 1.0 and out["final_eval_reward"] == 0.5
     assert out["max_rooms_discovered"] == 4 and out["frames"] == 4000
+    assert out["rooms_first_at"] == {1: 1000, 2: 2000, 4: 3000}
+    assert out["eval_rewards"] == {2000: 0.0, 3000: 1.0, 4000: 0.5}
 
 
 def test_optimizer_step_benchmark_reports_every_setting_against_the_old_one():
