@@ -49,6 +49,31 @@ def test_tensorboard_and_offline_wandb_write_their_files(finished_run, pattern):
     assert list(run_dir.glob(pattern)), sorted(p.name for p in run_dir.rglob("*"))
 
 
+def test_planner_report_reads_the_checkpoint(finished_run):
+    """``python -m daqn.planner.report RUN_DIR``: the run's planner, its attributes named."""
+    import json
+    import subprocess
+
+    from cli import ENV, REPO
+
+    run_dir, _ = finished_run
+    proc = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(run_dir)], cwd=REPO, env=ENV,
+                          capture_output=True, text=True, timeout=300, check=True)
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    ckpt = load(run_dir / "checkpoint.pt")
+    assert report["frames"] == ckpt["frames"]
+    stats = report["stats"]
+    assert stats["l1_states"] == len(ckpt["agent"]["planner"]["model"]["states"]) >= 1
+    assert sum(report["states_by"]["room"].values()) == stats["l1_states"]
+    # every option run is an explore run or a try of a discovered option
+    assert report["explore_runs"] + report["option_runs"] == stats["option_runs"]
+    assert 0 <= report["option_runs_past_m"] <= report["option_runs"]
+    assert all(e["state"].startswith("room=") for e in report["exploring"])
+    missing = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(run_dir / "nope")], cwd=REPO,
+                             env=ENV, capture_output=True, text=True, timeout=300)
+    assert missing.returncode != 0 and "no checkpoint" in missing.stderr
+
+
 def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):
     run_dir, _ = finished_run
     first = read_metrics(run_dir)

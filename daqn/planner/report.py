@@ -1,0 +1,88 @@
+"""What a run's L1 planner has learnt and where its option runs went, read from a checkpoint.
+
+``python -m daqn.planner.report RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object: the
+figures that explain a stalled run (docs/results.md, Toy MR): states per value of each attribute,
+explore runs spent and the states still exploring, option runs past the m tries that make an
+option known (known options walking to the next frontier: travel), and the weakest options.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from daqn.planner.planner import RMaxPlanner
+
+
+def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, max_listed: int = 20) -> dict:
+    """A JSON-ready summary of ``planner``; ``describe(abstract) -> str`` names states."""
+    m = planner.model
+    names = list(attribute_names or (f"a{i}" for i in range(m.num_attributes)))
+    describe = describe or (lambda a: " ".join(f"{n}={v}" for n, v in zip(names, a)))
+    attrs = np.asarray(m.state_attrs, np.int64).reshape(-1, m.num_attributes)
+    tries = m.tries.view()
+    active = planner.vi.explore_active(m) if m.num_states else np.zeros(0, bool)
+    exploring = sorted(np.flatnonzero(active).tolist(), key=lambda s: m.explore_count[s])
+    rates = {o: m.success_rate(o) for o in range(m.num_options)}
+    weak = sorted((o for o, r in rates.items() if r is not None and r < 0.5), key=lambda o: rates[o])
+    return {
+        "stats": planner.stats(),
+        "states_by": {n: {str(v): c for v, c in sorted(Counter(attrs[:, i].tolist()).items())}
+                      for i, n in enumerate(names)},
+        "explore_runs": int(m.explore_count.view().sum()),
+        "option_runs": int(tries.sum()),
+        "option_runs_past_m": int(np.maximum(tries - planner.vi.m, 0).sum()),
+        "exploring": [{"state": describe(m.state_attrs[s]), "explore_runs": int(m.explore_count[s])}
+                      for s in exploring[:max_listed]],
+        "weakest_options": [{"option": o, "diff": [list(t) for t in m.option_diff[o]],
+                             "tries": int(tries[o]), "success_rate": rates[o]} for o in weak[:max_listed]],
+    }
+
+
+def _abstraction_of(config: dict):
+    """The run's AbstractionSpec, rebuilt from its env config (None when that fails)."""
+    try:
+        from hydra.utils import instantiate
+        from omegaconf import OmegaConf
+
+        env = instantiate(OmegaConf.create(config["env"]), seed=0, _recursive_=False)
+        spec = env.abstraction
+        env.close()
+        return spec
+    except Exception as err:  # noqa: BLE001 - names are a convenience; numbers are the report
+        print(f"warning: attribute names unavailable ({type(err).__name__}: {err})", file=sys.stderr)
+        return None
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("path", help="a run directory or its checkpoint.pt")
+    parser.add_argument("--max-listed", type=int, default=20, help="states / options listed at most")
+    args = parser.parse_args(argv)
+    from daqn.checkpoint import CHECKPOINT_NAME, load
+
+    path = Path(args.path)
+    if path.is_dir():
+        path = path / CHECKPOINT_NAME
+    if not path.is_file():
+        parser.error(f"no checkpoint at {path}")
+    ckpt = load(path)
+    planner_state = ckpt.get("agent", {}).get("planner")
+    if planner_state is None:
+        parser.error(f"{path} holds no planner (not a DAQN run)")
+    planner = RMaxPlanner(**planner_state["config"])
+    planner.load_state_dict(planner_state)
+    spec = _abstraction_of(ckpt.get("config", {}))
+    report = {"checkpoint": str(path), "frames": ckpt.get("frames"),
+              **planner_report(planner, spec.attributes if spec else None,
+                               spec.describe if spec else None, args.max_listed)}
+    print(json.dumps(report))
+    return report
+
+
+if __name__ == "__main__":
+    main()
