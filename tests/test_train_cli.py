@@ -66,8 +66,8 @@ def test_planner_report_reads_the_checkpoint(finished_run):
     assert stats["l1_states"] == len(ckpt["agent"]["planner"]["model"]["states"]) >= 1
     assert sum(report["states_by"]["room"].values()) == stats["l1_states"]
     # every option run is an explore run or a try of a discovered option
-    assert report["explore_runs"] + report["option_runs"] == stats["option_runs"]
-    assert 0 <= report["option_runs_past_m"] <= report["option_runs"]
+    assert report["explore_runs"] + report["option_tries"] == stats["option_runs"]
+    assert 0 <= report["option_tries_past_m"] <= report["option_tries"]
     assert all(e["state"].startswith("room=") for e in report["exploring"])
     missing = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(run_dir / "nope")], cwd=REPO,
                              env=ENV, capture_output=True, text=True, timeout=300)

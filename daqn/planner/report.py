@@ -2,7 +2,7 @@
 
 ``python -m daqn.planner.report RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object: the
 figures that explain a stalled run (docs/results.md, Toy MR): states per value of each attribute,
-explore runs spent and the states still exploring, option runs past the m tries that make an
+explore runs spent and the states still exploring, option tries past the m that make an
 option known (known options walking to the next frontier: travel), and the weakest options.
 """
 from __future__ import annotations
@@ -34,8 +34,8 @@ def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, ma
         "states_by": {n: {str(v): c for v, c in sorted(Counter(attrs[:, i].tolist()).items())}
                       for i, n in enumerate(names)},
         "explore_runs": int(m.explore_count.view().sum()),
-        "option_runs": int(tries.sum()),
-        "option_runs_past_m": int(np.maximum(tries - planner.vi.m, 0).sum()),
+        "option_tries": int(tries.sum()),
+        "option_tries_past_m": int(np.maximum(tries - planner.vi.m, 0).sum()),
         "exploring": [{"state": describe(m.state_attrs[s]), "explore_runs": int(m.explore_count[s])}
                       for s in exploring[:max_listed]],
         "weakest_options": [{"option": o, "diff": [list(t) for t in m.option_diff[o]],
