@@ -1,4 +1,6 @@
 """daqn-train through its real command line: loggers, multirun, resume, config errors."""
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -7,7 +9,7 @@ import pytest
 from daqn.checkpoint import load
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cli import daqn_train, read_metrics  # noqa: E402
+from cli import ENV, REPO, daqn_train, read_metrics  # noqa: E402
 
 # A few thousand frames with learning switched on early: seconds, not minutes.
 SMALL = [
@@ -51,11 +53,6 @@ def test_tensorboard_and_offline_wandb_write_their_files(finished_run, pattern):
 
 def test_planner_report_reads_the_checkpoint(finished_run):
     """``python -m daqn.planner.report RUN_DIR``: the run's planner, its attributes named."""
-    import json
-    import subprocess
-
-    from cli import ENV, REPO
-
     run_dir, _ = finished_run
     proc = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(run_dir)], cwd=REPO, env=ENV,
                           capture_output=True, text=True, timeout=300, check=True)
@@ -156,7 +153,6 @@ def test_missing_conf_dir_is_a_clear_error(monkeypatch, tmp_path):
 def test_wheel_ships_the_maps(tmp_path):
     """A non-editable install must still find the bundled maps (package data)."""
     import shutil
-    import subprocess
     import zipfile
     root = Path(__file__).resolve().parent.parent
     src = tmp_path / "src"
