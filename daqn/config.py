@@ -103,6 +103,9 @@ class DAQNAgentConfig:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    # share of each L0 batch replayed for another option of the same abstract state
+    # (daqn/agents/relabel.py); 0 = the paper (each head learns from its own runs)
+    relabel_fraction: float = 0.0
 
 
 @dataclass

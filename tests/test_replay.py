@@ -193,6 +193,30 @@ def test_mc_return_matches_hand_computation_with_truncated_option():
     assert discounted_returns([1.0, 0.0, 2.0], 0.5) == [1.5, 1.0, 2.0]
 
 
+def test_extra_keys_round_trip_and_steps_left_count_down_each_option_run():
+    rb = OptionReplayBuffer(capacity=50, obs_shape=SHAPE, gamma=0.5, batch_size=64, seed=0,
+                            extra_keys=("l1_state", ("next", "l1_state"), ("run_end", "l1_state"),
+                                        "run_steps_left"))
+    batch = _hand_batch()
+    batch["l1_state"] = torch.tensor([7, 7, 7, 9, 9])
+    batch["next", "l1_state"] = torch.tensor([[7], [7], [8], [9], [9]])
+    rb.extend(batch[:2])  # the first run is split across two extends: its count still runs to 0
+    rb.extend(batch[2:])
+    sample = rb.sample()
+    rows = {int(a): (int(s), int(n), int(e), int(k)) for a, s, n, e, k in zip(
+        sample["action"], sample["l1_state"], sample["next", "l1_state"], sample["run_end", "l1_state"],
+        sample["run_steps_left"])}
+    # run 1 = actions 0..2 (ends option_done in state 8), run 2 = actions 3..4 (ends truncated)
+    assert rows == {0: (7, 7, 8, 2), 1: (7, 7, 8, 1), 2: (7, 8, 8, 0), 3: (9, 9, 9, 1), 4: (9, 9, 9, 0)}
+    assert sample["l1_state"].dtype == torch.int64
+    with pytest.raises(ValueError, match="clash"):
+        OptionReplayBuffer(capacity=10, obs_shape=SHAPE, extra_keys=("option",))
+    with pytest.raises(ValueError, match="needs"):
+        OptionReplayBuffer(capacity=10, obs_shape=SHAPE, extra_keys=(("run_end", "l1_state"),))
+    with pytest.raises(ValueError, match="must be integer"):
+        rb.extend(batch.set("l1_state", torch.ones(5)))
+
+
 def test_option_balanced_sampler_draws_rare_option_more_often():
     T = 400
     option = torch.zeros(T, dtype=torch.int64)

@@ -53,7 +53,7 @@ def make_replay(env: EnvBase, cfg, gamma: float, device, seed: int, **keys) -> O
     )
 
 
-def make_learner(q_module, learner_cfg, optim_cfg, **loss_keys) -> DQNLearner:
+def make_learner(q_module, learner_cfg, optim_cfg, batch_transform=None, **loss_keys) -> DQNLearner:
     loss = DDQNMMCLoss(q_module, gamma=learner_cfg.gamma, beta=learner_cfg.beta,
                        action_gap=learner_cfg.action_gap)
     if loss_keys:
@@ -63,6 +63,7 @@ def make_learner(q_module, learner_cfg, optim_cfg, **loss_keys) -> DQNLearner:
         loss, optimizer, batch_size=learner_cfg.batch_size, update_every=learner_cfg.update_every,
         learning_starts=learner_cfg.learning_starts,
         target_update_every=learner_cfg.target_update_every, grad_clip=learner_cfg.grad_clip,
+        batch_transform=batch_transform,
     )
 
 

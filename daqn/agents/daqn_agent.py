@@ -16,6 +16,7 @@ from daqn.agents.common import (
 )
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
+from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
 from daqn.planner.collector import PlannerCollector
 from daqn.planner.planner import RMaxPlanner
 
@@ -66,7 +67,7 @@ class DAQNAgent:
 
     def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
                  network=None, replay=None, optim=None, learner=None, step_cap: int | None = None,
-                 _target_: str | None = None):
+                 relabel_fraction: float = 0.0, _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
         self.name, self.l0, self.device = name, l0, torch.device(device)
@@ -98,8 +99,13 @@ class DAQNAgent:
         self.policy = _Sequence(allocate, greedy)
         self.eval_policy_for = lambda eval_env: _Sequence(allocate, self._eval_epsilon, greedy)
         self._eval_epsilon = EvalEpsilon(planner.min_epsilon)
-        self.replay = make_replay(env, replay, learner.gamma, self.device, seed)
-        self.learner = make_learner(q, learner, optim)
+        self.relabel = None
+        if relabel_fraction:  # the relabeler rejects a fraction outside [0, 1]
+            self.relabel = OptionRelabeler(lambda: self.planner.model, lambda: self.qnet.num_heads,
+                                           relabel_fraction, learner.gamma, seed=seed)
+        self.replay = make_replay(env, replay, learner.gamma, self.device, seed,
+                                  extra_keys=RELABEL_KEYS if self.relabel else ())
+        self.learner = make_learner(q, learner, optim, batch_transform=self.relabel)
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:
@@ -112,6 +118,8 @@ class DAQNAgent:
         self._epsilons.append(float(batch.get("epsilon").float().mean()))
         if self.learner is None:
             return []
+        if self.relabel is not None:
+            tag_l1_states(batch, self.planner.model)
         self.replay.extend(batch)
         out = self.learner.step(self.replay, batch.numel())
         return [out["loss"]] if out else []
@@ -158,6 +166,8 @@ class DAQNAgent:
             state["learner"] = self.learner.state_dict()
             if self.replay.nbytes() <= replay_max_bytes:
                 state["replay"] = self.replay.state_dict()
+            if self.relabel is not None:
+                state["relabel_rng"] = self.relabel.rng.bit_generator.state
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -166,6 +176,8 @@ class DAQNAgent:
             self.learner.load_state_dict(state["learner"])
             if "replay" in state:
                 self.replay.load_state_dict(state["replay"])
+            if self.relabel is not None and "relabel_rng" in state:
+                self.relabel.rng.bit_generator.state = state["relabel_rng"]
 
 
 class _Sequence(TensorDictModuleBase):

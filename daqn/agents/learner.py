@@ -88,6 +88,8 @@ class DQNLearner:
         learning_starts: no update until the replay holds this many transitions.
         target_update_every: frames between two hard target copies.
         grad_clip: max global gradient norm (``None`` or 0 disables clipping).
+        batch_transform: callable applied to each sampled batch before the loss (e.g. the
+            :class:`~daqn.agents.relabel.OptionRelabeler`); ``None`` for none.
 
     Example:
         >>> learner = DQNLearner(loss, make_optimizer(loss.parameters()))  # doctest: +SKIP
@@ -103,6 +105,7 @@ class DQNLearner:
         learning_starts: int = 5000,
         target_update_every: int = 30000,
         grad_clip: float | None = 10.0,
+        batch_transform=None,
     ):
         for name, value in (("batch_size", batch_size), ("update_every", update_every),
                             ("target_update_every", target_update_every)):
@@ -117,6 +120,7 @@ class DQNLearner:
         self.learning_starts = int(learning_starts)
         self.target_update_every = int(target_update_every)
         self.grad_clip = grad_clip
+        self.batch_transform = batch_transform
         self.target_updater = HardUpdate(loss_module, value_network_update_interval=1)
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
         self._head_params = _head_parameters(loss_module, optimizer)
@@ -166,6 +170,8 @@ class DQNLearner:
         totals = {"loss": 0.0, "q_mean": 0.0, "grad_norm": 0.0}
         for _ in range(num):
             batch = replay.sample(self.batch_size)
+            if self.batch_transform is not None:
+                batch = self.batch_transform(batch)
             out = self.loss_module(batch)
             loss = out["loss"]
             if not torch.isfinite(loss):

@@ -33,6 +33,30 @@ _FLAGS = ("option_done", "option_truncated", "terminated", "truncated", "done")
 # Stored columns with a trailing [1] (TorchRL reward / done convention).
 _COLUMNS_1 = (*_FLAGS, "option_reward", "reward", "mc_return")
 _MAX_REDRAWS = 16
+STEPS_LEFT = "run_steps_left"  # extra key computed by the buffer, not read from the batch
+# Columns the buffer always stores (extra keys may not reuse these names).
+_STORED = (*_COLUMNS_1, "action", "option", "option_eval", "obs_serial", "next_offset", "index")
+
+
+RUN_END = "run_end"  # ("run_end", name): ("next", name) at the run's last transition, computed
+
+
+def _storage_name(key: NestedKey) -> str:
+    """Flat storage column of an extra key: ``"x"``, ``("next", "x")`` -> ``"next_x"``,
+    ``("run_end", "x")`` -> ``"run_end_x"``."""
+    if isinstance(key, str):
+        return key
+    if len(key) == 1:
+        return key[0]
+    if len(key) == 2 and key[0] in ("next", RUN_END):
+        return f"{key[0]}_{key[1]}"
+    raise ValueError(f"OptionReplayBuffer: extra key {key!r} must be a name, ('next', name) or "
+                     f"('{RUN_END}', name)")
+
+
+def _computed(key: NestedKey) -> bool:
+    """Extra keys the buffer computes at the run's end rather than reads from the batch."""
+    return key == STEPS_LEFT or (isinstance(key, tuple) and len(key) == 2 and key[0] == RUN_END)
 
 
 def discounted_returns(rewards: Sequence[float], gamma: float) -> list[float]:
@@ -66,6 +90,12 @@ class OptionReplayBuffer:
         end_keys: flags that end an option run (the return sum stops there). An episode end
             (``("next","done")``) always ends the run too.
         seed: seed of the sampling generator.
+        extra_keys: integer columns copied from the batch, stored as int32 and returned by
+            ``sample`` under the same keys (root names or ``("next", name)``). Two kinds are
+            computed when the option run ends instead (a relabelled Monte-Carlo return needs
+            them): ``"run_steps_left"``, the steps after this transition until the run's end
+            (0 for the last), and ``("run_end", name)``, the run's last ``("next", name)``
+            (which must be an extra key too).
         frame_capacity: frame-ring slots; default ``capacity + capacity // 128 + num_envs * (frame_stack + 1)``
             (room for the extra final frame of each episode).
 
@@ -96,6 +126,7 @@ class OptionReplayBuffer:
         ),
         seed: int | None = None,
         frame_capacity: int | None = None,
+        extra_keys: Sequence[NestedKey] = (),
     ) -> None:
         if capacity < 1:
             raise ValueError(f"OptionReplayBuffer: capacity must be >= 1, got {capacity}")
@@ -115,6 +146,15 @@ class OptionReplayBuffer:
         self.reward_key = reward_key
         self.done_key = done_key
         self.end_keys = tuple(end_keys)
+        self.extra_keys = tuple(extra_keys)
+        names = [_storage_name(k) for k in self.extra_keys]
+        if len(set(names)) != len(names) or set(names) & set(_STORED):
+            raise ValueError(f"OptionReplayBuffer: extra_keys {self.extra_keys} repeat a key or clash "
+                             f"with a stored column ({', '.join(_STORED)})")
+        for key in self.extra_keys:
+            if _computed(key) and key != STEPS_LEFT and ("next", key[1]) not in self.extra_keys:
+                raise ValueError(f"OptionReplayBuffer: extra key {key!r} needs ('next', {key[1]!r}) "
+                                 "among extra_keys")
         self.storage_kind = storage
         if frame_capacity is None:
             frame_capacity = capacity + capacity // 128 + num_envs * (frame_stack + 1)
@@ -263,6 +303,12 @@ class OptionReplayBuffer:
             "ret_reward": ret_reward.float(),
             **flags,
         }
+        for key in self.extra_keys:
+            if not _computed(key):
+                value = self._column(td, key)
+                if value.is_floating_point():
+                    raise ValueError(f"OptionReplayBuffer.extend: extra key {key!r} must be integer, got {value.dtype}")
+                meta[_storage_name(key)] = value.to(torch.int32)
         obs = self._new_frame(td.get("observation"), "observation")
         nxt = self._new_frame(td.get(("next", "observation")), "('next', 'observation')")
         return meta, ends, obs, nxt
@@ -299,6 +345,12 @@ class OptionReplayBuffer:
         run = {k: torch.cat([c[k] for c in chunks]) for k in last_chunk}
         returns = discounted_returns(run.pop("ret_reward").tolist(), self.gamma)
         run["mc_return"] = torch.tensor(returns, dtype=torch.float32)
+        n = len(returns)
+        for key in self.extra_keys:
+            if key == STEPS_LEFT:
+                run[STEPS_LEFT] = torch.arange(n - 1, -1, -1, dtype=torch.int32)
+            elif _computed(key):
+                run[_storage_name(key)] = run[f"next_{key[1]}"][-1].expand(n).clone()
         return run
 
     # ------------------------------------------------------------------ reading
@@ -372,8 +424,13 @@ class OptionReplayBuffer:
             observation=nxt, option_reward=meta["option_reward"].clone(),
             reward=meta["reward"].clone(),
         )
+        extra = {k: meta[_storage_name(k)].to(torch.int64) for k in self.extra_keys}
+        for key, value in extra.items():
+            if isinstance(key, tuple) and key[0] == "next":
+                nxt_td[key[1]] = value
         out = TensorDict(
             {
+                **{_storage_name(k): v for k, v in extra.items() if isinstance(k, str) or len(k) == 1},
                 "observation": obs,
                 "action": meta["action"].to(torch.int64),
                 "option": meta["option"].to(torch.int64),
@@ -384,6 +441,9 @@ class OptionReplayBuffer:
             },
             meta.batch_size,
         )
+        for key, value in extra.items():
+            if isinstance(key, tuple) and key[0] == RUN_END:
+                out.set(key, value)
         return out.to(self.device)
 
     def options_present(self) -> torch.Tensor:
