@@ -91,6 +91,8 @@ class LearnerConfig:
     gamma: float = 0.99
     beta: float = 0.1
     action_gap: float = 0.0  # advantage-learning alpha (Bellemare et al. 2016); the paper: 0
+    # clamp of the bootstrapped value, e.g. [0, 1] for option rewards (daqn/agents/loss.py); the paper: none
+    value_bounds: Optional[List[float]] = None
 
 
 @dataclass

@@ -71,6 +71,27 @@ def test_planner_report_reads_the_checkpoint(finished_run):
     assert missing.returncode != 0 and "no checkpoint" in missing.stderr
 
 
+def test_head_audit_rolls_every_known_head_out_from_every_start_cell(finished_run):
+    """``python -m daqn.agents.head_audit RUN_DIR``: one greedy rollout per option and start cell."""
+    run_dir, _ = finished_run
+    proc = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir), "--min-tries", "1",
+                           "--max-steps", "30", "--max-listed", "1000"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=300,
+                          check=True)
+    audit = json.loads(proc.stdout.strip().splitlines()[-1])
+    tries = load(run_dir / "checkpoint.pt")["agent"]["planner"]["model"]["tries"]
+    assert audit["options_audited"] == sum(t >= 1 for t in tries) >= 1
+    for option in audit["options"]:
+        assert option["cells"] == sum(option["outcomes"].values()) > 0  # Four Rooms: every room has floor
+        assert set(option["outcomes"]) <= {"goal", "other", "died", "timeout"}
+        assert option["greedy_success"] == option["outcomes"].get("goal", 0) / option["cells"]
+    rates = [o["greedy_success"] for o in audit["options"]]
+    assert audit["mean_greedy_success"] == pytest.approx(sum(rates) / len(rates))
+    assert rates == sorted(rates)  # weakest first
+    missing = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir / "nope")], cwd=REPO,
+                            env=ENV, capture_output=True, text=True, timeout=300)
+    assert missing.returncode != 0 and "no checkpoint" in missing.stderr
+
+
 def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):
     run_dir, _ = finished_run
     first = read_metrics(run_dir)

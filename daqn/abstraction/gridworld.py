@@ -136,6 +136,14 @@ class GridWorldProjection(Projection):
             self.spec.validate(abstract, where="GridWorldProjection")
         return abstract
 
+    def inventory(self, abstract) -> tuple[int, int, int]:
+        """``(keys_held, collected, opened)`` of an abstract state, the bitmasks as in ``GridState``
+        (the inverse of :meth:`abstract_of` for everything but the agent's cell)."""
+        a = np.asarray(abstract, dtype=np.int64).reshape(-1)
+        collected = sum(int(v) << i for i, v in enumerate(a[self._key_slice]))
+        opened = sum(int(v) << j for j, v in enumerate(a[self._door_slice]))
+        return int(a[self._kh]), collected, opened
+
     def predicates(self, abstract) -> np.ndarray:
         """Predicates of an abstract state (uses only the abstract vector)."""
         a = np.asarray(abstract, dtype=np.int64).reshape(-1)

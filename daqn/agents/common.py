@@ -55,7 +55,7 @@ def make_replay(env: EnvBase, cfg, gamma: float, device, seed: int, **keys) -> O
 
 def make_learner(q_module, learner_cfg, optim_cfg, batch_transform=None, **loss_keys) -> DQNLearner:
     loss = DDQNMMCLoss(q_module, gamma=learner_cfg.gamma, beta=learner_cfg.beta,
-                       action_gap=learner_cfg.action_gap)
+                       action_gap=learner_cfg.action_gap, value_bounds=getattr(learner_cfg, "value_bounds", None))
     if loss_keys:
         loss.set_keys(**loss_keys)
     optimizer = make_optimizer(loss.parameters(), name=optim_cfg.name, lr=optim_cfg.lr)

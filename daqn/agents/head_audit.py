@@ -1,0 +1,141 @@
+"""Greedy audit of a grid-world run's L0 heads: each known option tried from every cell of its states.
+
+Why: an option's success rate (what sets its epsilon and what the planner trusts) comes from the
+evaluation runs it happened to get, from the cells where those runs started. Rolling the greedy
+head out from every floor cell of every state where the option applies shows where a head has
+not learnt (results.md, Toy MR: heads that walk into a wall where their runs rarely start).
+
+``python -m daqn.agents.head_audit RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object:
+``mean_greedy_success`` over the audited options and, per option, the share of start cells from
+which the greedy head reached the goal and how the other rollouts ended (``other`` abstract
+state, ``died``, ``timeout``). Grid worlds only: it sets true states with ``set_state``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from daqn.envs.gridworld.maps import DOOR, KEY, TRAP
+from daqn.planner.model import apply_diff
+from daqn.planner.oracle import gym_envs_of
+
+
+def start_cells(grid_env, projection, abstract) -> list:
+    """True states (``GridState``) of every floor cell whose projection is ``abstract``."""
+    abstract = tuple(int(v) for v in abstract)
+    room = abstract[0]
+    label = abstract[1] if projection.use_sectors else 0
+    held, collected, opened = projection.inventory(abstract)
+    cells = grid_env.grid_map.rooms[room].cells
+    out = []
+    for x, y in sorted(grid_env.sector_cells(room, label)):
+        if cells[y, x] in (KEY, DOOR, TRAP):
+            continue  # the agent never stands on these
+        state = grid_env.start_state()._replace(room=room, x=x, y=y, keys_held=held, collected=collected,
+                                                opened=opened, entry_x=x, entry_y=y)
+        grid_env.set_state(state)
+        if tuple(int(v) for v in projection.abstract_of(grid_env.current_info())) == abstract:
+            out.append(state)
+    return out
+
+
+def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps: int) -> str:
+    """Greedy run of ``head`` from ``state``: 'goal', 'other', 'died' or 'timeout'."""
+    grid_env.set_state(state)
+    start = tuple(int(v) for v in projection.abstract_of(grid_env.current_info()))
+    option = torch.tensor([head])
+    for _ in range(max_steps):
+        obs = torch.from_numpy(np.array(grid_env._observation())).unsqueeze(0)
+        with torch.no_grad():
+            action = int(qnet(obs, option).argmax(-1))
+        _, _, terminated, _, info = grid_env.step(action)
+        now = tuple(int(v) for v in projection.abstract_of(info))
+        if now == goal:
+            return "goal"
+        if terminated:
+            return "died"
+        if now != start:
+            return "other"
+    return "timeout"
+
+
+def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100) -> dict:
+    """Greedy success of every option with at least ``min_tries`` tries, from every start cell."""
+    grid_env = gym_envs_of(env)[0]
+    projection = env.projection
+    model = agent.planner.model
+    qnet = agent.qnet
+    was_training = qnet.training
+    qnet.eval()
+    cells_of: dict[int, list] = {}
+    per_option = []
+    try:
+        for o in range(model.num_options):
+            if model.tries[o] < min_tries or o + 1 >= qnet.num_heads:
+                continue
+            outcomes = Counter()
+            for s in range(model.num_states):
+                if o not in model.applicable_options(s):
+                    continue
+                if s not in cells_of:
+                    cells_of[s] = start_cells(grid_env, projection, model.state_attrs[s])
+                goal = model.goal_of(s, o)
+                for state in cells_of[s]:
+                    outcomes[rollout(grid_env, projection, qnet, o + 1, state, goal, max_steps)] += 1
+            n = sum(outcomes.values())
+            per_option.append({
+                "option": o, "diff": [list(t) for t in model.option_diff[o]], "tries": int(model.tries[o]),
+                "success_rate": model.success_rate(o), "cells": n,
+                "greedy_success": outcomes["goal"] / n if n else None, "outcomes": dict(outcomes),
+            })
+    finally:
+        qnet.train(was_training)
+    rated = [p["greedy_success"] for p in per_option if p["greedy_success"] is not None]
+    return {"options_audited": len(per_option),
+            "mean_greedy_success": float(np.mean(rated)) if rated else None,
+            "options": sorted(per_option, key=lambda p: (p["greedy_success"] is None, p["greedy_success"]))}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("path", help="a run directory or its checkpoint.pt")
+    parser.add_argument("--min-tries", type=int, default=100, help="audit options tried at least this often")
+    parser.add_argument("--max-steps", type=int, default=100, help="steps per greedy rollout")
+    parser.add_argument("--max-listed", type=int, default=20, help="options listed at most (weakest first)")
+    args = parser.parse_args(argv)
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from daqn.checkpoint import CHECKPOINT_NAME, load
+
+    path = Path(args.path)
+    if path.is_dir():
+        path = path / CHECKPOINT_NAME
+    if not path.is_file():
+        parser.error(f"no checkpoint at {path}")
+    ckpt = load(path)
+    cfg = OmegaConf.create(ckpt.get("config", {}))
+    if cfg.get("agent", {}).get("l0") != "dqn" or "learner" not in ckpt.get("agent", {}):
+        parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")
+    env = instantiate(cfg.env, seed=0, _recursive_=False)
+    try:
+        agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap,
+                            _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
+        ckpt["agent"].pop("replay", None)
+        agent.load_state_dict(ckpt["agent"])
+        report = audit_heads(agent, env, args.min_tries, args.max_steps)
+    finally:
+        env.close()
+    report = {"checkpoint": str(path), "frames": ckpt.get("frames"), **report}
+    report["options"] = report["options"][: args.max_listed]
+    print(json.dumps(report))
+    return report
+
+
+if __name__ == "__main__":
+    main()
