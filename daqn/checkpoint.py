@@ -50,6 +50,17 @@ def load(path: str | os.PathLike) -> Any:
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
+def load_run(path: str | os.PathLike) -> tuple[Path, Any]:
+    """``(checkpoint path, checkpoint)`` of a run directory or a checkpoint file (the tools' input);
+    ``FileNotFoundError`` names the path when there is none."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    return path, load(path)
+
+
 class Checkpointer:
     """Writes ``RUN_DIR/checkpoint.pt`` atomically; stale temporary files are removed on start."""
 

@@ -25,3 +25,16 @@ def daqn_train(*overrides, check: bool = True, timeout: int = 600) -> subprocess
 def read_metrics(run_dir: Path) -> list[dict]:
     with open(Path(run_dir) / "metrics.csv") as f:
         return list(csv.DictReader(f))
+
+
+def build_agent(*overrides):
+    """``(cfg, env, eval_env, agent)`` built in-process from the Hydra config, as daqn-train does."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from daqn.train import CONF_DIR, build_envs
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        cfg = compose("config", overrides=list(overrides))
+    env, eval_env = build_envs(cfg)
+    agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+    return cfg, env, eval_env, agent

@@ -10,6 +10,8 @@ from daqn.planner.collector import PlannerCollector
 from daqn.planner.oracle import OracleL0
 
 factory = pytest.importorskip("daqn.envs.factory")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from cli import build_agent  # noqa: E402
 
 
 def run_option(env, oracle, goal, max_steps=60):
@@ -79,7 +81,6 @@ def test_planner_with_oracle_skills_succeeds():
 
 
 def test_oracle_rejects_envs_without_grid_api():
-    sys.path.insert(0, os.path.dirname(__file__))
     from chain_env import ChainEnv
 
     with pytest.raises(TypeError, match="gymnasium env"):
@@ -90,14 +91,7 @@ def test_evaluation_leaves_the_planner_as_it_was():
     """Evaluation frames are not training frames: nothing seen in them may reach the L1 model."""
     import pickle
 
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
-
-    from daqn.train import CONF_DIR, build_envs
-    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
-        cfg = compose("config", overrides=["agent.l0=oracle", "agent.name=daqn_oracle"])
-    env, eval_env = build_envs(cfg)
-    agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+    _, env, eval_env, agent = build_agent("agent.l0=oracle", "agent.name=daqn_oracle")
     for _, batch in zip(range(10), agent.make_collector(env, 100, 1000)):
         agent.observe(batch)
     before = pickle.dumps(agent.planner.state_dict())

@@ -7,12 +7,18 @@ gamma ** steps_left iff the run ended in that goal.
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
 
 from daqn.agents.relabel import OptionRelabeler, tag_l1_states
 from daqn.planner.model import FactoredModel, diff_between
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli import build_agent  # noqa: E402
 
 GAMMA = 0.5
 
@@ -96,14 +102,7 @@ def test_tag_l1_states_maps_start_and_next_abstract_to_planner_indices():
 def test_daqn_agent_stores_planner_indices_and_trains_relabelled_batches():
     """A real DAQN loop on Four Rooms: the replay's state indices obey the option-run invariants
     (constant inside a run, the run's end state at its last step) and updates relabel."""
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
-
-    from daqn.train import CONF_DIR, build_envs
-    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
-        cfg = compose("config", overrides=["agent.relabel_fraction=0.5", "agent.learner.learning_starts=300"])
-    env, _ = build_envs(cfg)
-    agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+    _, env, _, agent = build_agent("agent.relabel_fraction=0.5", "agent.learner.learning_starts=300")
     for _, batch in zip(range(15), agent.make_collector(env, 100, 1500)):
         agent.observe(batch)
     assert agent.learner.num_updates > 0 and agent.relabel.relabelled > 0

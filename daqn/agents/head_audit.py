@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -111,14 +110,12 @@ def main(argv=None) -> dict:
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from daqn.checkpoint import CHECKPOINT_NAME, load
+    from daqn.checkpoint import load_run
 
-    path = Path(args.path)
-    if path.is_dir():
-        path = path / CHECKPOINT_NAME
-    if not path.is_file():
-        parser.error(f"no checkpoint at {path}")
-    ckpt = load(path)
+    try:
+        path, ckpt = load_run(args.path)
+    except FileNotFoundError as err:
+        parser.error(str(err))
     cfg = OmegaConf.create(ckpt.get("config", {}))
     if cfg.get("agent", {}).get("l0") != "dqn" or "learner" not in ckpt.get("agent", {}):
         parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")

@@ -11,7 +11,6 @@ import argparse
 import json
 import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
@@ -63,14 +62,12 @@ def main(argv=None) -> dict:
     parser.add_argument("path", help="a run directory or its checkpoint.pt")
     parser.add_argument("--max-listed", type=int, default=20, help="states / options listed at most")
     args = parser.parse_args(argv)
-    from daqn.checkpoint import CHECKPOINT_NAME, load
+    from daqn.checkpoint import load_run
 
-    path = Path(args.path)
-    if path.is_dir():
-        path = path / CHECKPOINT_NAME
-    if not path.is_file():
-        parser.error(f"no checkpoint at {path}")
-    ckpt = load(path)
+    try:
+        path, ckpt = load_run(args.path)
+    except FileNotFoundError as err:
+        parser.error(str(err))
     planner_state = ckpt.get("agent", {}).get("planner")
     if planner_state is None:
         parser.error(f"{path} holds no planner (not a DAQN run)")
