@@ -100,11 +100,14 @@ def test_tag_l1_states_maps_start_and_next_abstract_to_planner_indices():
 
 
 def test_daqn_agent_stores_planner_indices_and_trains_relabelled_batches():
-    """A real DAQN loop on Four Rooms: the replay's state indices obey the option-run invariants
-    (constant inside a run, the run's end state at its last step) and updates relabel."""
-    _, env, _, agent = build_agent("agent.relabel_fraction=0.5", "agent.learner.learning_starts=300")
+    """A real DAQN loop on Toy MR (its sectors give options within a few hundred frames): the
+    replay's state indices obey the option-run invariants (constant inside a run, the run's end
+    state at its last step) and updates relabel."""
+    torch.manual_seed(0)
+    _, env, _, agent = build_agent("env=toy_mr", "agent.relabel_fraction=0.5", "agent.learner.learning_starts=300")
     for _, batch in zip(range(15), agent.make_collector(env, 100, 1500)):
         agent.observe(batch)
+    assert agent.planner.model.num_options >= 1
     assert agent.learner.num_updates > 0 and agent.relabel.relabelled > 0
     sample = agent.replay.sample(2000)
     start, nxt = sample["l1_state"], sample["next", "l1_state"]

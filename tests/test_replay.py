@@ -202,13 +202,23 @@ def test_extra_keys_round_trip_and_steps_left_count_down_each_option_run():
     batch["next", "l1_state"] = torch.tensor([[7], [7], [8], [9], [9]])
     rb.extend(batch[:2])  # the first run is split across two extends: its count still runs to 0
     rb.extend(batch[2:])
-    sample = rb.sample()
-    rows = {int(a): (int(s), int(n), int(e), int(k)) for a, s, n, e, k in zip(
-        sample["action"], sample["l1_state"], sample["next", "l1_state"], sample["run_end", "l1_state"],
-        sample["run_steps_left"])}
+    def rows(buffer):
+        sample = buffer.sample()
+        assert sample["l1_state"].dtype == torch.int64
+        return {int(a): (int(s), int(n), int(e), int(k)) for a, s, n, e, k in zip(
+            sample["action"], sample["l1_state"], sample["next", "l1_state"], sample["run_end", "l1_state"],
+            sample["run_steps_left"])}
+
     # run 1 = actions 0..2 (ends option_done in state 8), run 2 = actions 3..4 (ends truncated)
-    assert rows == {0: (7, 7, 8, 2), 1: (7, 7, 8, 1), 2: (7, 8, 8, 0), 3: (9, 9, 9, 1), 4: (9, 9, 9, 0)}
-    assert sample["l1_state"].dtype == torch.int64
+    expected = {0: (7, 7, 8, 2), 1: (7, 7, 8, 1), 2: (7, 8, 8, 0), 3: (9, 9, 9, 1), 4: (9, 9, 9, 0)}
+    assert rows(rb) == expected
+    other = OptionReplayBuffer(capacity=50, obs_shape=SHAPE, gamma=0.5, batch_size=64, seed=0)
+    with pytest.raises(ValueError, match="extra_keys"):
+        other.load_state_dict(rb.state_dict())  # a checkpoint with other columns
+    again = OptionReplayBuffer(capacity=50, obs_shape=SHAPE, gamma=0.5, batch_size=64, seed=0,
+                               extra_keys=[list(k) if isinstance(k, tuple) else k for k in rb.extra_keys])
+    again.load_state_dict(rb.state_dict())  # the same keys as lists (Hydra, checkpoints) are the same columns
+    assert rows(again) == expected
     with pytest.raises(ValueError, match="clash"):
         OptionReplayBuffer(capacity=10, obs_shape=SHAPE, extra_keys=("option",))
     with pytest.raises(ValueError, match="needs"):

@@ -33,12 +33,11 @@ _FLAGS = ("option_done", "option_truncated", "terminated", "truncated", "done")
 # Stored columns with a trailing [1] (TorchRL reward / done convention).
 _COLUMNS_1 = (*_FLAGS, "option_reward", "reward", "mc_return")
 _MAX_REDRAWS = 16
-STEPS_LEFT = "run_steps_left"  # extra key computed by the buffer, not read from the batch
 # Columns the buffer always stores (extra keys may not reuse these names).
 _STORED = (*_COLUMNS_1, "action", "option", "option_eval", "obs_serial", "next_offset", "index")
-
-
-RUN_END = "run_end"  # ("run_end", name): ("next", name) at the run's last transition, computed
+# Extra keys computed by the buffer when a run ends, not read from the batch:
+STEPS_LEFT = "run_steps_left"  # steps left in the run after this transition
+RUN_END = "run_end"  # ("run_end", name): ("next", name) at the run's last transition
 
 
 def _storage_name(key: NestedKey) -> str:
@@ -52,6 +51,11 @@ def _storage_name(key: NestedKey) -> str:
         return f"{key[0]}_{key[1]}"
     raise ValueError(f"OptionReplayBuffer: extra key {key!r} must be a name, ('next', name) or "
                      f"('{RUN_END}', name)")
+
+
+def _as_keys(keys) -> tuple:
+    """Extra keys as hashable names / tuples (Hydra and checkpoints hand lists)."""
+    return tuple(k if isinstance(k, str) else tuple(k) for k in keys)
 
 
 def _computed(key: NestedKey) -> bool:
@@ -146,7 +150,7 @@ class OptionReplayBuffer:
         self.reward_key = reward_key
         self.done_key = done_key
         self.end_keys = tuple(end_keys)
-        self.extra_keys = tuple(extra_keys)
+        self.extra_keys = _as_keys(extra_keys)
         names = [_storage_name(k) for k in self.extra_keys]
         if len(set(names)) != len(names) or set(names) & set(_STORED):
             raise ValueError(f"OptionReplayBuffer: extra_keys {self.extra_keys} repeat a key or clash "
@@ -424,13 +428,8 @@ class OptionReplayBuffer:
             observation=nxt, option_reward=meta["option_reward"].clone(),
             reward=meta["reward"].clone(),
         )
-        extra = {k: meta[_storage_name(k)].to(torch.int64) for k in self.extra_keys}
-        for key, value in extra.items():
-            if isinstance(key, tuple) and key[0] == "next":
-                nxt_td[key[1]] = value
         out = TensorDict(
             {
-                **{_storage_name(k): v for k, v in extra.items() if isinstance(k, str) or len(k) == 1},
                 "observation": obs,
                 "action": meta["action"].to(torch.int64),
                 "option": meta["option"].to(torch.int64),
@@ -441,9 +440,8 @@ class OptionReplayBuffer:
             },
             meta.batch_size,
         )
-        for key, value in extra.items():
-            if isinstance(key, tuple) and key[0] == RUN_END:
-                out.set(key, value)
+        for key in self.extra_keys:
+            out.set(key, meta[_storage_name(key)].to(torch.int64))
         return out.to(self.device)
 
     def options_present(self) -> torch.Tensor:
@@ -473,7 +471,7 @@ class OptionReplayBuffer:
             "config": {
                 "capacity": self.capacity, "obs_shape": self.obs_shape,
                 "frame_stack": self.frame_stack, "num_envs": self.num_envs,
-                "frame_capacity": self._frames.capacity,
+                "frame_capacity": self._frames.capacity, "extra_keys": list(self.extra_keys),
             },
         }
 
@@ -482,8 +480,9 @@ class OptionReplayBuffer:
         mine = {
             "capacity": self.capacity, "obs_shape": self.obs_shape,
             "frame_stack": self.frame_stack, "num_envs": self.num_envs,
-            "frame_capacity": self._frames.capacity,
+            "frame_capacity": self._frames.capacity, "extra_keys": self.extra_keys,
         }
+        cfg = {**cfg, "extra_keys": _as_keys(cfg.get("extra_keys", ()))}  # older checkpoints: none
         for key, value in mine.items():
             saved = tuple(cfg[key]) if isinstance(value, tuple) else cfg[key]
             if saved != value:
