@@ -278,6 +278,11 @@ def test_get_state_set_state_and_transition(make):
     assert env.get_state() == snapshot and cell(env.current_info()) == (1, 0)
     obs_b, _, _, _, info_b = env.step(RIGHT)
     assert np.array_equal(obs_a, obs_b) and env.get_state() == after
+    env.set_state(after)
+    seen = env.current_observation()
+    assert np.array_equal(seen, obs_a)  # the observation of a restored state, without a step
+    seen[...] = 0  # a fresh array: writing to it leaves the env's next observation intact
+    assert np.array_equal(env.current_observation(), obs_a)
     env.set_state(snapshot)
     predicted, reward, terminated = env.transition(snapshot, RIGHT)
     assert predicted == after and reward == 0.0 and not terminated

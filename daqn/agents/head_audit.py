@@ -20,7 +20,6 @@ import numpy as np
 import torch
 
 from daqn.envs.gridworld.maps import DOOR, KEY, TRAP
-from daqn.planner.model import apply_diff
 from daqn.planner.oracle import gym_envs_of
 
 
@@ -49,7 +48,7 @@ def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps
     start = tuple(int(v) for v in projection.abstract_of(grid_env.current_info()))
     option = torch.tensor([head])
     for _ in range(max_steps):
-        obs = torch.from_numpy(np.array(grid_env._observation())).unsqueeze(0)
+        obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
         with torch.no_grad():
             action = int(qnet(obs, option).argmax(-1))
         _, _, terminated, _, info = grid_env.step(action)

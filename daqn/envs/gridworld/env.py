@@ -367,6 +367,10 @@ class GridWorldEnv(gym.Env):
         keys_left, doors_left = self._object_bits()
         return self.renderer.rgb(self._room, self._x, self._y, keys_left, doors_left, self._held, self._lives)
 
+    def current_observation(self) -> np.ndarray:
+        """The observation of the current state (a fresh array), e.g. after :meth:`set_state`."""
+        return self._view()[0]
+
     def current_info(self) -> dict:
         """The true state as ``info`` (fresh numpy values); changes no state (may fill the cache)."""
         return self._view()[1]
