@@ -66,7 +66,7 @@ class OptionRelabeler:
         self._model = model if callable(model) else (lambda: model)
         self.num_heads, self.fraction, self.gamma = num_heads, float(fraction), float(gamma)
         self.rng = np.random.default_rng(seed)
-        self.relabelled = 0  # transitions given another option so far
+        self.relabelled = 0  # transitions whose option was redrawn among their state's options (own included)
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
         if self.fraction == 0.0:
@@ -99,8 +99,8 @@ class OptionRelabeler:
             new_success.append(float(end[i] >= 0 and model.state_attrs[end[i]] == goal))
         if not picked:
             return batch
-        idx = torch.tensor(picked, dtype=torch.int64, device=option.device)
         dev = option.device
+        idx = torch.tensor(picked, dtype=torch.int64, device=dev)
         option[idx] = torch.tensor(new_head, dtype=option.dtype, device=dev)
         reward.view(n)[idx] = torch.tensor(new_reward, dtype=reward.dtype, device=dev)
         discount = torch.pow(torch.tensor(self.gamma, device=dev), steps_left[idx].to(torch.float32))
