@@ -77,9 +77,7 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100) -> dict:
             if model.tries[o] < min_tries or o + 1 >= qnet.num_heads:
                 continue
             outcomes = Counter()
-            for s in range(model.num_states):
-                if o not in model.applicable_options(s):
-                    continue
+            for s in (model.pair_state[p] for p in model.option_pairs[o]):  # the states it applies in
                 if s not in cells_of:
                     cells_of[s] = start_cells(grid_env, projection, model.state_attrs[s])
                 goal = model.goal_of(s, o)
