@@ -65,6 +65,9 @@ class PlannerConfig:
 class NetworkConfig:
     head_capacity: int = 300
     hidden: int = 256
+    # a new option's head: "fresh" (its own random init) or "sibling" (a copy of the trained head
+    # of the same move under another inventory, daqn/agents/head_init.py); the paper: fresh
+    head_init: str = "fresh"
 
 
 @dataclass

@@ -14,6 +14,7 @@ from daqn.agents.common import (
     DevicePolicy, StepHook, action_spec, make_learner, make_replay, make_trunk, mean_eval_return,
     observation_shape,
 )
+from daqn.agents.head_init import HEAD_INITS, sibling_option
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
@@ -24,19 +25,36 @@ L0_KINDS = ("dqn", "oracle")
 
 
 class HeadAllocator(TensorDictModuleBase):
-    """Gives every option the planner has discovered its own L0 head before the policy acts."""
+    """Gives every option the planner has discovered its own L0 head before the policy acts.
+
+    With ``learner`` given (training), each option discovered from then on starts its head as a
+    copy of its sibling option's head (:func:`~daqn.agents.head_init.sibling_option`) when it
+    has one. Evaluation uses an allocator without: the options it finds are undone afterwards.
+    """
 
     in_keys = ["option"]
     out_keys: list = []
 
-    def __init__(self, planner: RMaxPlanner, qnet):
+    def __init__(self, planner: RMaxPlanner, qnet, learner=None):
         super().__init__()
-        self.planner, self.qnet = planner, qnet
+        self.planner, self.qnet, self.learner = planner, qnet, learner
+        self._next_option = None  # first option whose head is still to be set up
+        self.copied: dict[int, int] = {}  # option -> sibling whose head it started from
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        needed = self.planner.model.num_options + 1  # head 0 is shared by the explore options
+        model = self.planner.model
+        needed = model.num_options + 1  # head 0 is shared by the explore options
         if needed > self.qnet.num_heads:
             self.qnet.ensure_heads(needed)
+        if self.learner is not None:
+            if self._next_option is None:  # a fresh run, or options restored with their heads
+                self._next_option = model.num_options
+            for option in range(self._next_option, model.num_options):
+                sibling = sibling_option(model, option, self.planner.joint)
+                if sibling is not None:
+                    self.learner.copy_head(sibling + 1, option + 1)
+                    self.copied[option] = sibling
+            self._next_option = max(self._next_option, model.num_options)
         return tensordict
 
 
@@ -70,6 +88,9 @@ class DAQNAgent:
                  relabel_fraction: float = 0.0, _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
+        if network.head_init not in HEAD_INITS:
+            raise ValueError(f"agent.network.head_init={network.head_init!r} is unknown; "
+                             f"choose one of {', '.join(HEAD_INITS)}")
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction
         self.spec = spec
@@ -95,9 +116,6 @@ class DAQNAgent:
         self.qnet = q.module
         greedy = DevicePolicy(make_policy(q, action_spec(env)), self.device,
                               in_keys=["observation", "option", "epsilon"], out_keys=["action"])
-        allocate = HeadAllocator(self.planner, self.qnet)
-        self.policy = _Sequence(allocate, greedy)
-        self.eval_policy_for = lambda eval_env: _Sequence(allocate, self._eval_epsilon, greedy)
         self._eval_epsilon = EvalEpsilon(planner.min_epsilon)
         self.relabel = None
         if relabel_fraction:  # the relabeler rejects a fraction outside [0, 1]
@@ -106,6 +124,10 @@ class DAQNAgent:
         self.replay = make_replay(env, replay, learner.gamma, self.device, seed,
                                   extra_keys=RELABEL_KEYS if self.relabel else ())
         self.learner = make_learner(q, learner, optim, batch_transform=self.relabel)
+        self.heads = HeadAllocator(self.planner, self.qnet, self.learner if network.head_init == "sibling" else None)
+        self.policy = _Sequence(self.heads, greedy)
+        eval_heads = HeadAllocator(self.planner, self.qnet)
+        self.eval_policy_for = lambda eval_env: _Sequence(eval_heads, self._eval_epsilon, greedy)
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:

@@ -241,6 +241,20 @@ class DQNLearner:
                 param.grad = grad
                 state.update(full_state)
 
+    @torch.no_grad()
+    def copy_head(self, src: int, dst: int) -> None:
+        """Head ``dst`` becomes a copy of head ``src``, online and target parameters alike.
+
+        ``dst``'s optimizer state is left as it is: zero for a head that was never trained.
+        """
+        seen = set()
+        for name, tensor in (*self.loss_module.named_parameters(), *self.loss_module.named_buffers()):
+            if name.endswith(("head_weight", "head_bias")) and tensor.data_ptr() not in seen:
+                seen.add(tensor.data_ptr())
+                tensor[dst] = tensor[src]
+        if not seen:
+            raise ValueError("DQNLearner.copy_head: the loss module holds no multi-head parameters")
+
     def state_dict(self) -> dict:
         """Everything needed to resume: loss (online + target params), optimizer, counters."""
         nets = find_multihead_nets(self.loss_module.value_network)
