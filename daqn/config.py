@@ -57,6 +57,10 @@ class PlannerConfig:
     eval_fraction: float = 0.1
     success_window: int = 10
     min_epsilon: float = 0.01
+    # tries an option whose recent evaluation success is below weak_success keeps its R-Max value
+    # (daqn/planner/value_iteration.py); None = m, the paper
+    m_weak: Optional[int] = None
+    weak_success: float = 0.5
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

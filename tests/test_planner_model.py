@@ -153,6 +153,38 @@ def test_a_pooled_outcome_into_a_state_never_seen_is_not_optimistic():
     assert V[here] > 1.0
 
 
+def test_a_weak_option_keeps_its_rmax_value_until_m_weak_tries():
+    # states 0 -> 1 by option o; state 1's explore option is retired and it has no other option,
+    # so V(0) comes from o alone: vmax while o is unknown, its statistics once it is known
+    m = FactoredModel(1, 0)
+    start, goal = m.add_state([0], []), m.add_state([1], [])
+    o = m.add_option(((0, 0, 1),), [])
+    m.explore_count[start] = m.explore_count[goal] = 5
+    paper = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000)
+    weak = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000,
+                          m_weak=30, weak_success=0.5)
+    vmax = paper.vmax
+    for k in range(10):  # 10 failures (dying), the evaluation runs among them failed too
+        m.record_outcome(o, (), 0.0, True, evaluation=k % 3 == 0)
+    assert paper.solve(m, None, True)[0][start] < 1e-6  # the paper: known, worthless
+    assert weak.solve(m, None, True)[0][start] == pytest.approx(vmax)  # weak: still R-Max
+    assert weak.solve(m, None, False)[0][start] < 1e-6  # evaluation planning: known at m
+    for _ in range(3):  # the head learnt: its evaluation runs now succeed half the time or more
+        m.record_outcome(o, ((0, 0, 1),), 0.0, False, evaluation=True)
+    assert m.eval_success_rates()[o] == pytest.approx(3 / 7)
+    assert weak.solve(m, None, True)[0][start] == pytest.approx(vmax)
+    m.record_outcome(o, ((0, 0, 1),), 0.0, False, evaluation=True)
+    assert m.eval_success_rates()[o] == pytest.approx(0.5)  # strong: its statistics count
+    V = weak.solve(m, None, True)[0]
+    np.testing.assert_allclose(V, paper.solve(m, None, True)[0])
+    assert 0 < V[start] < vmax
+    while m.tries[o] < 30:  # weak again, but out of tries: known either way
+        m.record_outcome(o, (), 0.0, True, evaluation=True)
+    np.testing.assert_allclose(weak.solve(m, None, True)[0], paper.solve(m, None, True)[0])
+    with pytest.raises(ValueError, match="m_weak >= m"):
+        ValueIteration(m=10, m_weak=5)
+
+
 def test_checkpoint_roundtrip_keeps_structure_and_counts():
     rng = np.random.default_rng(2)
     m = random_model(rng, runs=100)
@@ -161,3 +193,12 @@ def test_checkpoint_roundtrip_keeps_structure_and_counts():
     np.testing.assert_allclose(vi.solve(m2, None)[0], ValueIteration(gamma=0.9, m=5, tol=1e-9,
                                                                       max_iters=3000).solve(m, None)[0])
     assert m2.outcome_diff == m.outcome_diff and m2.tries.tolist() == m.tries.tolist()
+
+
+def test_weak_option_settings_reach_the_planner_and_its_checkpoint_config():
+    from daqn.planner.planner import RMaxPlanner
+
+    planner = RMaxPlanner(1, 0, m=10, m_weak=30, weak_success=0.8)
+    again = RMaxPlanner(**planner.state_dict()["config"])  # how the report rebuilds a run's planner
+    assert (again.vi.m_weak, again.vi.weak_success) == (30, 0.8)
+    assert RMaxPlanner(1, 0, m=10).vi.m_weak == 10  # default: the paper

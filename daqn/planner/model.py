@@ -319,6 +319,11 @@ class FactoredModel:
         res = self.eval_results[option]
         return (sum(res) / len(res)) if res else None
 
+    def eval_success_rates(self) -> np.ndarray:
+        """float [O]: :meth:`success_rate` of every option, NaN before its first evaluation run."""
+        return np.fromiter(((sum(r) / len(r)) if r else np.nan for r in self.eval_results),
+                           np.float64, self.num_options)
+
     # ------------------------------------------------------------------ arrays
     def arrays(self) -> dict:
         """Flattened numpy views for value iteration (rebuild only on structure change)."""

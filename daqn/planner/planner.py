@@ -65,12 +65,16 @@ class RMaxPlanner:
         seed: seed of the tie-breaking / evaluation-run RNG.
         joint_attributes: groups of attribute indices that form one attribute of the paper in
             option differences (room and sector: its "location"); see ``diff_between``.
+        m_weak: tries an option with a recent evaluation success rate below ``weak_success``
+            keeps its R-Max value (``None`` = m, the paper; see :class:`ValueIteration`).
+        weak_success: the success rate below which an option is weak.
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
-                 head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = ()):
+                 head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
+                 m_weak: int | None = None, weak_success: float = 0.5):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -83,14 +87,15 @@ class RMaxPlanner:
                            n_explore=n_explore, rmax=rmax, gamma=gamma, vi_tol=vi_tol,
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
-                           head_capacity=head_capacity, seed=seed)
+                           head_capacity=head_capacity, seed=seed, m_weak=m_weak,
+                           weak_success=weak_success)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
             if any(not 0 <= i < num_attributes for i in group):
                 raise ValueError(f"RMaxPlanner: joint attribute group {group} outside 0..{num_attributes - 1}")
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
-        self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters)
+        self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)

@@ -33,10 +33,18 @@ class ValueIteration:
             state has no other applicable option).
         tol: stop when the largest value change in a sweep is below this.
         max_iters: hard cap on sweeps per solve.
+        m_weak: tries after which a *weak* option counts as known in R-Max planning (``None`` =
+            ``m``, the paper). Why: with a learned L0 an option's first m tries are mostly random
+            (epsilon 1 until an evaluation run succeeds), and an option that a random walk seldom
+            completes is then valued as nearly impossible and never tried again while its head
+            could still learn it; a weak option keeps its R-Max value up to ``m_weak`` tries.
+        weak_success: an option is weak while its recent evaluation success rate is below this
+            (or it has no evaluation run yet).
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
-                 tol: float = 1e-4, max_iters: int = 1000):
+                 tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
+                 weak_success: float = 0.5):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -44,6 +52,11 @@ class ValueIteration:
                 f"ValueIteration: need m >= 1, n_explore >= 0, tol > 0, max_iters >= 1 "
                 f"(got m={m}, n_explore={n_explore}, tol={tol}, max_iters={max_iters})"
             )
+        m_weak = m if m_weak is None else int(m_weak)
+        if m_weak < m or not 0.0 <= weak_success <= 1.0:
+            raise ValueError(f"ValueIteration: need m_weak >= m and weak_success in [0, 1] "
+                             f"(got m_weak={m_weak}, m={m}, weak_success={weak_success})")
+        self.m_weak, self.weak_success = m_weak, float(weak_success)
         self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
         self.tol, self.max_iters = float(tol), int(max_iters)
         self.vmax = self.rmax / (1.0 - self.gamma)
@@ -68,6 +81,15 @@ class ValueIteration:
         a = self._structure(model)
         counts = model.explore_count.view()
         return (counts < self.n_explore) | (a["n_pairs_per_state"] == 0)
+
+    def known_options(self, model: FactoredModel, tries: np.ndarray, optimistic: bool = True) -> np.ndarray:
+        """bool [O]: the option's statistics are used (else it is worth R-Max, or excluded when
+        not ``optimistic``). Evaluation planning uses every option with m tries."""
+        known = tries >= self.m
+        if optimistic and self.m_weak > self.m:
+            strong = model.eval_success_rates() >= self.weak_success  # NaN (no evaluation): weak
+            known &= strong | (tries >= self.m_weak)
+        return known
 
     def solve(self, model: FactoredModel, V0: np.ndarray | None = None, optimistic: bool = True):
         """Run value iteration; returns ``(V [S], Q [P] per pair, sweeps)``.
@@ -97,7 +119,7 @@ class ValueIteration:
         if S == 0:
             return V, np.zeros(0), 0
         tries = st["tries"]
-        known_opt = tries >= self.m
+        known_opt = self.known_options(model, tries, optimistic)
         known_pair = known_opt[a["pair_option"]] if P else np.zeros(0, bool)
         # per-entry weights gamma * T(o,d) * (1 - E(o,d)), restricted to known pairs
         if len(a["entry_pair"]):
