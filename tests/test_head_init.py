@@ -77,29 +77,39 @@ def _heads(agent):
             lm.value_network_params["module", "head_bias"])
 
 
-@pytest.mark.parametrize("head_init", ["sibling", "fresh"])
-def test_new_option_head_starts_from_its_siblings_head(head_init):
-    torch.manual_seed(0)
-    _, env, _, agent = build_agent("env=toy_mr", f"agent.network.head_init={head_init}")
+STEP = TensorDict({"option": torch.zeros(1, dtype=torch.int64)}, [1])  # what the allocator reads
+
+
+def _key_pickups(agent, train_first=lambda o: None):
+    """Option o1 "pick up key 0 holding none" (its head allocated, tried once, then
+    ``train_first(o1)``) and, discovered after it, o2 "the same holding one key"."""
     spec = agent.spec
     start = np.zeros(spec.num_attributes, np.int64)
     first_key = start.copy()
     first_key[spec.index("keys_held")], first_key[spec.index("key_0")] = 1, 1
-    td = TensorDict({"option": torch.zeros(1, dtype=torch.int64)}, [1])
     o1 = _discover(agent, start, first_key)
-    agent.heads(td)
-    weight, target, bias = _heads(agent)
-    with torch.no_grad():  # train head o1 + 1 "by hand", then sync the target copy
-        weight[o1 + 1] += 1.0
-        bias[o1 + 1] += 1.0
-        target[o1 + 1] = weight[o1 + 1]
-    # the same pickup while holding a key: keys 1 -> 2; its head is allocated on the next step
+    agent.heads(STEP)
+    agent.planner.model.record_outcome(o1, agent.planner.model.option_diff[o1], 0.0, False)
+    train_first(o1)
     holding, second = start.copy(), first_key.copy()
     holding[spec.index("keys_held")], second[spec.index("keys_held")] = 1, 2
-    agent.planner.model.record_outcome(o1, agent.planner.model.option_diff[o1], 0.0, False)
-    o2 = _discover(agent, holding, second)
-    assert o2 == o1 + 1
-    agent.heads(td)
+    return o1, _discover(agent, holding, second)
+
+
+@pytest.mark.parametrize("head_init", ["sibling", "fresh"])
+def test_new_option_head_starts_from_its_siblings_head(head_init):
+    torch.manual_seed(0)
+    _, env, _, agent = build_agent("env=toy_mr", f"agent.network.head_init={head_init}")
+    weight, target, bias = _heads(agent)
+
+    def train(o1):  # head o1 + 1 trained "by hand", its target copy synced
+        with torch.no_grad():
+            weight[o1 + 1] += 1.0
+            bias[o1 + 1] += 1.0
+            target[o1 + 1] = weight[o1 + 1]
+
+    o1, o2 = _key_pickups(agent, train)
+    agent.heads(STEP)  # o2's head is set up on the next policy step
     same = torch.equal(weight[o2 + 1], weight[o1 + 1]) and torch.equal(bias[o2 + 1], bias[o1 + 1])
     assert same == (head_init == "sibling")
     assert torch.equal(target[o2 + 1], weight[o1 + 1]) == (head_init == "sibling")  # target copied too
@@ -112,20 +122,11 @@ def test_evaluation_never_copies_heads():
     the training allocator copies at its next step."""
     torch.manual_seed(0)
     _, env, eval_env, agent = build_agent("env=toy_mr", "agent.network.head_init=sibling")
-    spec = agent.spec
-    start, first_key = np.zeros(spec.num_attributes, np.int64), np.zeros(spec.num_attributes, np.int64)
-    first_key[spec.index("keys_held")], first_key[spec.index("key_0")] = 1, 1
-    td = TensorDict({"option": torch.zeros(1, dtype=torch.int64)}, [1])
-    o1 = _discover(agent, start, first_key)
-    agent.heads(td)
-    agent.planner.model.record_outcome(o1, agent.planner.model.option_diff[o1], 0.0, False)
-    holding, second = start.copy(), first_key.copy()
-    holding[spec.index("keys_held")], second[spec.index("keys_held")] = 1, 2
-    o2 = _discover(agent, holding, second)
+    o1, o2 = _key_pickups(agent)
     agent.evaluate(eval_env, frames=50)
     weight = _heads(agent)[0]
     assert agent.heads.copied == {} and not torch.equal(weight[o2 + 1], weight[o1 + 1])
-    agent.heads(td)
+    agent.heads(STEP)
     assert agent.heads.copied == {o2: o1} and torch.equal(weight[o2 + 1], weight[o1 + 1])
     env.close()
     eval_env.close()
