@@ -61,6 +61,9 @@ class PlannerConfig:
     # (daqn/planner/value_iteration.py); None = m, the paper
     m_weak: Optional[int] = None
     weak_success: float = 0.5
+    # who shares a state's N_explore explore runs: "state" (its own, the paper) or "local" (states
+    # that differ only in objects of other locations, daqn/planner/explore_scope.py)
+    explore_scope: str = "state"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

@@ -161,6 +161,16 @@ class FactoredModel:
     def num_options(self) -> int:
         return len(self.option_diff)
 
+    @property
+    def attrs_array(self) -> np.ndarray:
+        """int64 [S, N] attributes of the discovered states (do not modify)."""
+        return self._attrs_np
+
+    @property
+    def preds_array(self) -> np.ndarray:
+        """bool [S, M] predicates of the discovered states (do not modify)."""
+        return self._preds_np
+
     def _check_state(self, attrs, preds, where: str) -> tuple[tuple, tuple]:
         a = np.asarray(attrs).reshape(-1)
         p = np.asarray(preds).reshape(-1)

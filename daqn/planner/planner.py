@@ -26,6 +26,7 @@ from daqn.planner.model import FactoredModel, apply_diff, diff_between
 from daqn.planner.value_iteration import ValueIteration
 
 EXPLORE = -1  # option id of a state's explore option
+EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
 
 
 class HeadCapacityError(RuntimeError):
@@ -68,13 +69,21 @@ class RMaxPlanner:
         m_weak: tries an option with a recent evaluation success rate below ``weak_success``
             keeps its R-Max value (``None`` = m, the paper; see :class:`ValueIteration`).
         weak_success: the success rate below which an option is weak.
+        explore_scope: ``"state"`` (the paper: every state has its own N_explore runs) or
+            ``"local"`` (states an explore run cannot tell apart share them; needs a joint
+            location group, :mod:`daqn.planner.explore_scope`). With shared budgets a state
+            can be *stranded*: no explore run, unknown option or reward is reachable from it
+            in this episode (the options still to try start where only a new episode goes,
+            e.g. "open the start room's door" after its key is used), and greedy option runs
+            would walk known, safe moves until the episode's step limit. There it explores
+            instead (a random run that ends the episode sooner or finds something new).
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5):
+                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state"):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -88,19 +97,31 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success)
+                           weak_success=weak_success, explore_scope=explore_scope)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
             if any(not 0 <= i < num_attributes for i in group):
                 raise ValueError(f"RMaxPlanner: joint attribute group {group} outside 0..{num_attributes - 1}")
+        if explore_scope not in EXPLORE_SCOPES:
+            raise ValueError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
+                             f"{', '.join(EXPLORE_SCOPES)}")
+        location = None
+        self.stranded_explores = explore_scope == "local"
+        if explore_scope == "local":
+            if not self.joint or not self.joint[0]:
+                raise ValueError("RMaxPlanner: explore_scope='local' needs a location group in "
+                                 "joint_attributes (agent.planner.joint_attributes, e.g. [room, sector])")
+            location = self.joint[0]
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
-        self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success)
+        self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
+                                 explore_location=location)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
         self.evaluate_mode = False
         self.option_runs = 0
+        self.stranded_runs = 0  # explore runs started because nothing was reachable (explore_scope=local)
         self._V = {True: np.zeros(0), False: np.zeros(0)}  # keyed by "optimistic"
         self._Q = {True: np.zeros(0), False: np.zeros(0)}
         self._dirty = {True: True, False: True}
@@ -165,6 +186,10 @@ class RMaxPlanner:
             best = vals.max()
             ties = opts[vals >= best - 1e-9 * max(1.0, abs(best))]
             option = int(ties[self.rng.integers(len(ties))]) if len(ties) > 1 else int(ties[0])
+            if (self.stranded_explores and not evaluate and best < 0.01 * self.vi.vmax
+                    and not self.vi.reaches_optimism(self.model, s)):
+                option = EXPLORE
+                self.stranded_runs += 1
         else:
             option = EXPLORE
         start = np.asarray(self.model.state_attrs[s], np.int64)
@@ -245,6 +270,7 @@ class RMaxPlanner:
             "option_success_mean": float(np.mean(rates)) if rates else float("nan"),
             "explore_options_left": int(active.sum()),
             "option_runs": self.option_runs,
+            "stranded_runs": self.stranded_runs,
             "vi_sweeps": self.last_sweeps,
             "vi_ms": self.last_replan_ms,
         }
@@ -256,6 +282,7 @@ class RMaxPlanner:
             "model": self.model.state_dict(),
             "rng": self.rng.bit_generator.state,
             "option_runs": self.option_runs,
+            "stranded_runs": self.stranded_runs,
             "evaluate_mode": self.evaluate_mode,
             "V": {k: v.copy() for k, v in self._V.items()},
         }
@@ -268,9 +295,10 @@ class RMaxPlanner:
                     f"this planner {self.config[key]}"
                 )
         self.model = FactoredModel.from_state_dict(sd["model"])
-        self.vi._version = None
+        self.vi._version = self.vi._groups_key = None
         self.rng.bit_generator.state = sd["rng"]
         self.option_runs = sd["option_runs"]
+        self.stranded_runs = sd.get("stranded_runs", 0)
         self.evaluate_mode = sd["evaluate_mode"]
         self._V = {k: np.asarray(v, np.float64).copy() for k, v in sd["V"].items()}
         self._dirty = {True: True, False: True}

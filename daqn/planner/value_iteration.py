@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from daqn.planner.explore_scope import explore_groups
 from daqn.planner.model import UNDISCOVERED, FactoredModel
 
 
@@ -40,11 +41,14 @@ class ValueIteration:
             could still learn it; a weak option keeps its R-Max value up to ``m_weak`` tries.
         weak_success: an option is weak while its recent evaluation success rate is below this
             (or it has no evaluation run yet).
+        explore_location: attribute indices of the location; given, states that an explore run
+            cannot tell apart share one budget of ``n_explore`` runs (``explore_scope=local``,
+            :mod:`daqn.planner.explore_scope`); ``None`` = one budget per state, the paper.
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
-                 weak_success: float = 0.5):
+                 weak_success: float = 0.5, explore_location: tuple | None = None):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -57,6 +61,10 @@ class ValueIteration:
             raise ValueError(f"ValueIteration: need m_weak >= m and weak_success in [0, 1] "
                              f"(got m_weak={m_weak}, m={m}, weak_success={weak_success})")
         self.m_weak, self.weak_success = m_weak, float(weak_success)
+        if explore_location is not None and not len(explore_location):
+            raise ValueError("ValueIteration: explore_location needs at least one attribute index")
+        self.explore_location = None if explore_location is None else tuple(int(i) for i in explore_location)
+        self._groups_key, self._groups = None, np.zeros(0, np.int64)
         self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
         self.tol, self.max_iters = float(tol), int(max_iters)
         self.vmax = self.rmax / (1.0 - self.gamma)
@@ -80,7 +88,21 @@ class ValueIteration:
         """bool [S]: the state's explore option is still available."""
         a = self._structure(model)
         counts = model.explore_count.view()
+        if self.explore_location is not None:
+            groups = self.explore_groups(model)
+            counts = np.bincount(groups, weights=counts)[groups] if len(groups) else counts
         return (counts < self.n_explore) | (a["n_pairs_per_state"] == 0)
+
+    def explore_groups(self, model: FactoredModel) -> np.ndarray:
+        """int64 [S]: the explore budget each state draws on (one per state without a location)."""
+        if self.explore_location is None:
+            return np.arange(model.num_states, dtype=np.int64)
+        key = (id(model), model.num_states, len(model.transitions))
+        if key != self._groups_key:
+            self._groups = explore_groups(model.attrs_array, model.preds_array, model.transitions.keys(),
+                                          self.explore_location)
+            self._groups_key = key
+        return self._groups
 
     def known_options(self, model: FactoredModel, tries: np.ndarray, optimistic: bool = True) -> np.ndarray:
         """bool [O]: the option's statistics are used (else it is worth R-Max, or excluded when
@@ -90,6 +112,31 @@ class ValueIteration:
             strong = model.eval_success_rates() >= self.weak_success  # NaN (no evaluation): weak
             known &= strong | (tries >= self.m_weak)
         return known
+
+    def reaches_optimism(self, model: FactoredModel, state: int) -> bool:
+        """True when known options lead from ``state`` to an explore run, an unknown option or
+        a rewarding option (R-Max planning). An exact search: after a warm-started solve the
+        value of a state cut off from all of them is only small, not zero."""
+        a = self._structure(model)
+        st = model.statistics()
+        known = self.known_options(model, st["tries"], True)[a["pair_option"]]
+        rewarding = st["reward_sum"][a["pair_option"]] > 0
+        source = self.explore_active(model).copy()
+        np.logical_or.at(source, a["pair_state"], ~known | rewarding)
+        step = known[a["entry_pair"]] if len(a["entry_pair"]) else np.zeros(0, bool)
+        frm = a["pair_state"][a["entry_pair"][step]]
+        to = np.where(a["entry_next"][step] == UNDISCOVERED, frm, a["entry_next"][step])
+        reached = np.zeros(model.num_states, bool)
+        reached[state] = True
+        while True:
+            if (reached & source).any():
+                return True
+            new = np.zeros_like(reached)
+            new[to[reached[frm]]] = True
+            new &= ~reached
+            if not new.any():
+                return False
+            reached |= new
 
     def solve(self, model: FactoredModel, V0: np.ndarray | None = None, optimistic: bool = True):
         """Run value iteration; returns ``(V [S], Q [P] per pair, sweeps)``.

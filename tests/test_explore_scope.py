@@ -1,0 +1,142 @@
+"""Shared explore budgets (agent.planner.explore_scope=local, daqn/planner/explore_scope.py)."""
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from daqn.planner import EXPLORE, RMaxPlanner
+from daqn.planner.explore_scope import explore_groups
+
+sys.path.insert(0, os.path.dirname(__file__))
+from chain_mdp import predicates, start_state  # noqa: E402
+from test_planner_chain import run_episodes  # noqa: E402
+
+# attributes: room, sector, keys_held, key_a (room 0's key), door_b (room 1's door, both sides)
+STATES = {
+    "start": (0, 0, 0, 0, 0),
+    "at_key": (0, 1, 0, 0, 0),
+    "got_key": (0, 1, 1, 1, 0),
+    "start_with_key": (0, 0, 1, 1, 0),
+    "door_left": (1, 0, 1, 1, 0),
+    "door_opened": (1, 0, 0, 1, 1),
+    "door_right": (2, 0, 1, 1, 0),
+    "door_opened_right": (2, 0, 0, 1, 1),
+    "far": (3, 0, 0, 0, 0),
+    "far_after": (3, 0, 0, 1, 1),
+    "far_with_key": (3, 0, 1, 1, 0),
+}
+NAMES = list(STATES)
+LOCATION = (0, 1)
+
+
+def groups_after(*transitions):
+    attrs = np.array([STATES[n] for n in NAMES])
+    pairs = [(NAMES.index(a), NAMES.index(b)) for a, b in transitions]
+    g = explore_groups(attrs, np.zeros((len(NAMES), 1), bool), pairs, LOCATION)
+    return lambda a, b: g[NAMES.index(a)] == g[NAMES.index(b)]
+
+
+def test_objects_of_other_locations_share_but_carried_attributes_do_not():
+    same = groups_after(("at_key", "got_key"), ("door_left", "door_opened"), ("door_right", "door_opened_right"))
+    # key_a changed at (0,0) only, door_b at both sides of the door: objects; keys_held: carried
+    assert same("far", "far_after")  # only other locations' objects differ
+    assert not same("far", "far_with_key")  # keys held matter everywhere
+    assert not same("door_left", "door_opened")  # a location's own object matters there
+    assert not same("at_key", "got_key")
+    assert not same("start", "start_with_key")  # keys held differ
+    assert not same("start", "far")  # other location
+
+
+def test_before_a_key_is_spent_holding_it_is_a_new_state_everywhere():
+    # only the pickup is known: key_a and keys_held changed at the same one location, so neither
+    # is known to be an object and both stay in every group (the paper's per-state behaviour)
+    same = groups_after(("at_key", "got_key"))
+    assert not same("far", "far_after")
+    assert not same("far", "far_with_key")
+    # no transition changed anything but the location yet: a location is one group
+    nothing = groups_after()
+    assert nothing("far", "far_after") and nothing("far", "far_with_key")
+    assert not nothing("start", "far")
+
+
+def test_groups_follow_predicates():
+    attrs = np.array([STATES["far"], STATES["far"]])
+    g = explore_groups(attrs, np.array([[False], [True]]), [], LOCATION)
+    assert g[0] != g[1]
+
+
+def run_chain(scope, seed, option_runs=800):
+    planner = RMaxPlanner(4, 2, m=3, n_explore=12, gamma=0.95, seed=seed, joint_attributes=[[0]],
+                          explore_scope=scope)
+    reached, _ = run_episodes(planner, option_runs, np.random.default_rng(seed))
+    return reached, int(planner.model.explore_count.view().sum()), planner
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_chain_solved_with_fewer_explore_runs(seed):
+    reached_s, explore_s, _ = run_chain("state", seed)
+    reached_l, explore_l, planner = run_chain("local", seed)
+    assert reached_s and reached_l
+    assert explore_l < explore_s
+    # states behind the opened door reuse the budgets their rooms spent before it opened
+    groups = planner.vi.explore_groups(planner.model)
+    assert len(np.unique(groups)) < planner.model.num_states
+    s = start_state()
+    assert planner.choose(s, predicates(s), evaluate=True).option != EXPLORE
+
+
+def test_bad_scope_and_missing_location_are_rejected():
+    with pytest.raises(ValueError, match="explore_scope"):
+        RMaxPlanner(4, 2, explore_scope="room")
+    with pytest.raises(ValueError, match="location group"):
+        RMaxPlanner(4, 2, explore_scope="local")
+
+
+def test_scope_survives_a_checkpoint():
+    _, _, planner = run_chain("local", 0, option_runs=300)
+    clone = RMaxPlanner(**planner.state_dict()["config"])
+    clone.load_state_dict(planner.state_dict())
+    assert clone.config["explore_scope"] == "local"
+    np.testing.assert_array_equal(clone.vi.explore_active(clone.model), planner.vi.explore_active(planner.model))
+
+
+@pytest.mark.parametrize("scope", ["state", "local"])
+def test_stranded_state_explores_under_local_scope(scope):
+    """Two rooms, both moves known, both explore budgets spent, no reward: nothing is left to
+    learn from here. Greedy R-Max walks a known move; the local scope explores instead."""
+    planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.9, seed=0, joint_attributes=[[0]],
+                          explore_scope=scope)
+    a, b = (0, 0), (1, 0)
+    for start, end in ((a, b), (b, a)):
+        choice = planner.choose(start, ())
+        assert choice.option == EXPLORE  # no option known yet
+        planner.record(choice, 0.0, end, (), False)
+    for start, end in ((a, b), (b, a)) * 2:
+        (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
+        planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
+    assert not planner.vi.explore_active(planner.model).any()
+    chosen = planner.choose(a, ())
+    if scope == "local":
+        assert chosen.option == EXPLORE and planner.stranded_runs == 1
+    else:
+        assert chosen.option != EXPLORE and planner.stranded_runs == 0
+    assert planner.choose(a, (), evaluate=True).option != EXPLORE  # evaluation never explores here
+
+
+def test_a_far_but_reachable_target_is_not_stranded():
+    """Rooms a-b-c, only c still has its explore run; with gamma 0.05 its value at a is tiny
+    (0.25% of R-Max), yet the search finds it and the planner walks there."""
+    planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.05, seed=0, joint_attributes=[[0]],
+                          explore_scope="local")
+    a, b, c = (0, 0), (1, 0), (2, 0)
+    for start, end in ((a, b), (b, c)):
+        planner.record(planner.choose(start, ()), 0.0, end, (), False)
+    for start, end in ((a, b), (b, c)) * 2:
+        (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
+        planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
+    s_a, s_c = planner.observe_state(a, ()), planner.observe_state(c, ())
+    assert planner.vi.explore_active(planner.model)[s_c]
+    assert 0 < planner.values()[s_a] < 0.01 * planner.vi.vmax
+    assert planner.vi.reaches_optimism(planner.model, s_a)
+    assert planner.choose(a, ()).option != EXPLORE and planner.stranded_runs == 0
