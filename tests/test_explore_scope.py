@@ -103,19 +103,22 @@ def test_scope_survives_a_checkpoint():
 
 @pytest.mark.parametrize("scope", ["state", "local"])
 def test_stranded_state_explores_under_local_scope(scope):
-    """Two rooms, both moves known, both explore budgets spent, no reward: nothing is left to
-    learn from here. Greedy R-Max walks a known move; the local scope explores instead."""
+    """Rooms a and b, both moves known, both explore budgets spent, no reward; the only option
+    left to try starts in the start room s, which nothing leads back to (a new episode does).
+    Greedy R-Max walks a known move; the local scope explores instead."""
     planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.9, seed=0, joint_attributes=[[0]],
                           explore_scope=scope)
-    a, b = (0, 0), (1, 0)
-    for start, end in ((a, b), (b, a)):
+    s, a, b = (9, 0), (0, 0), (1, 0)
+    for start, end in ((s, a), (a, b), (b, a)):
         choice = planner.choose(start, ())
         assert choice.option == EXPLORE  # no option known yet
         planner.record(choice, 0.0, end, (), False)
     for start, end in ((a, b), (b, a)) * 2:
         (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
         planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
-    assert not planner.vi.explore_active(planner.model).any()
+    assert not planner.vi.explore_active(planner.model).any() and planner.explore_rounds == 1
+    assert not planner.vi.reaches_optimism(planner.model, planner.observe_state(a, ()))
+    assert planner.vi.reaches_optimism(planner.model, planner.observe_state(s, ()))  # s -> a untried
     chosen = planner.choose(a, ())
     if scope == "local":
         assert chosen.option == EXPLORE and planner.stranded_runs == 1
@@ -140,3 +143,39 @@ def test_a_far_but_reachable_target_is_not_stranded():
     assert 0 < planner.values()[s_a] < 0.01 * planner.vi.vmax
     assert planner.vi.reaches_optimism(planner.model, s_a)
     assert planner.choose(a, ()).option != EXPLORE and planner.stranded_runs == 0
+
+
+def test_hydra_config_selects_the_scope():
+    from hydra.errors import InstantiationException
+
+    from cli import build_agent
+
+    _, env, eval_env, agent = build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=local")
+    planner = agent.planner
+    assert planner.config["explore_scope"] == "local" and planner.stranded_explores
+    room, sector = agent.spec.index("room"), agent.spec.index("sector")
+    assert planner.vi.explore_location == tuple(sorted((room, sector)))
+    for e in (env, eval_env):
+        e.close()
+    with pytest.raises(InstantiationException, match="explore_scope='room' is unknown"):
+        build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=room")
+
+
+def test_budgets_grow_once_nothing_is_left_anywhere():
+    """The two-room model with every budget spent and every option known: the local scope gives
+    every state N_explore more runs (and says so in its checkpoint); the paper's scope does not."""
+    for scope, rounds in (("state", 1), ("local", 2)):
+        planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.9, seed=0, joint_attributes=[[0]],
+                              explore_scope=scope)
+        a, b = (0, 0), (1, 0)
+        for start, end in ((a, b), (b, a)):
+            planner.record(planner.choose(start, ()), 0.0, end, (), False)
+        for start, end in ((a, b), (b, a)) * 2:
+            (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
+            planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
+        assert planner.explore_rounds == rounds
+        assert planner.vi.explore_active(planner.model).all() == (scope == "local")
+        assert planner.choose(a, ()).option == (EXPLORE if scope == "local" else 0)
+        clone = RMaxPlanner(**planner.state_dict()["config"])
+        clone.load_state_dict(planner.state_dict())
+        assert clone.explore_rounds == rounds and clone.vi.n_explore == rounds

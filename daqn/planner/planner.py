@@ -76,7 +76,8 @@ class RMaxPlanner:
             in this episode (the options still to try start where only a new episode goes,
             e.g. "open the start room's door" after its key is used), and greedy option runs
             would walk known, safe moves until the episode's step limit. There it explores
-            instead (a random run that ends the episode sooner or finds something new).
+            instead (a random run that ends the episode sooner or finds something new). And
+            once nothing is left to try anywhere, every budget grows by N_explore.
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
@@ -122,6 +123,7 @@ class RMaxPlanner:
         self.evaluate_mode = False
         self.option_runs = 0
         self.stranded_runs = 0  # explore runs started because nothing was reachable (explore_scope=local)
+        self.explore_rounds = 1  # explore budgets are explore_rounds * n_explore (explore_scope=local)
         self._V = {True: np.zeros(0), False: np.zeros(0)}  # keyed by "optimistic"
         self._Q = {True: np.zeros(0), False: np.zeros(0)}
         self._dirty = {True: True, False: True}
@@ -137,9 +139,22 @@ class RMaxPlanner:
             self._dirty[True] = self._dirty[False] = True
         return idx
 
+    def _renew_spent_budgets(self) -> None:
+        """explore_scope=local: once no explore run and no unknown option is left anywhere, every
+        explore budget grows by N_explore (shared budgets give a hard-to-leave location N_explore
+        random runs in all, where per-state budgets gave it one N_explore per key configuration)."""
+        m, vi = self.model, self.vi
+        if not self.stranded_explores or not m.num_states or vi.n_explore == 0:
+            return
+        while not vi.explore_active(m).any() and vi.known_options(m, m.tries.view(), True).all():
+            self.explore_rounds += 1
+            vi.n_explore = self.config["n_explore"] * self.explore_rounds
+
     def replan(self, optimistic: bool = True) -> None:
         """Warm-started value iteration (R-Max when optimistic, else evaluation planning)."""
         t0 = time.perf_counter()
+        if optimistic:
+            self._renew_spent_budgets()
         V, Q, sweeps = self.vi.solve(self.model, self._V[optimistic], optimistic)
         self._V[optimistic], self._Q[optimistic], self._dirty[optimistic] = V, Q, False
         self.last_sweeps, self.last_replan_ms = sweeps, (time.perf_counter() - t0) * 1e3
@@ -271,6 +286,7 @@ class RMaxPlanner:
             "explore_options_left": int(active.sum()),
             "option_runs": self.option_runs,
             "stranded_runs": self.stranded_runs,
+            "explore_rounds": self.explore_rounds,
             "vi_sweeps": self.last_sweeps,
             "vi_ms": self.last_replan_ms,
         }
@@ -283,6 +299,7 @@ class RMaxPlanner:
             "rng": self.rng.bit_generator.state,
             "option_runs": self.option_runs,
             "stranded_runs": self.stranded_runs,
+            "explore_rounds": self.explore_rounds,
             "evaluate_mode": self.evaluate_mode,
             "V": {k: v.copy() for k, v in self._V.items()},
         }
@@ -299,6 +316,8 @@ class RMaxPlanner:
         self.rng.bit_generator.state = sd["rng"]
         self.option_runs = sd["option_runs"]
         self.stranded_runs = sd.get("stranded_runs", 0)
+        self.explore_rounds = sd.get("explore_rounds", 1)
+        self.vi.n_explore = self.config["n_explore"] * self.explore_rounds
         self.evaluate_mode = sd["evaluate_mode"]
         self._V = {k: np.asarray(v, np.float64).copy() for k, v in sd["V"].items()}
         self._dirty = {True: True, False: True}
