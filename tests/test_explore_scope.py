@@ -101,48 +101,63 @@ def test_scope_survives_a_checkpoint():
     np.testing.assert_array_equal(clone.vi.explore_active(clone.model), planner.vi.explore_active(planner.model))
 
 
+def rooms_planner(scope, explored, known, gamma=0.9):
+    """A planner over one-attribute rooms (plus a constant) with N_explore = 1 and m = 2: one
+    explore run along each ``explored`` move (discovering it), then m runs of each ``known`` move."""
+    planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=gamma, seed=0, joint_attributes=[[0]],
+                          explore_scope=scope)
+    for start, end in explored:
+        choice = planner.choose(start, ())
+        assert choice.option == EXPLORE  # nothing known from here yet
+        planner.record(choice, 0.0, end, (), False)
+    for start, end in known * 2:
+        (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
+        planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
+    return planner
+
+
+S, A, B, C = (9, 0), (0, 0), (1, 0), (2, 0)
+
+
 @pytest.mark.parametrize("scope", ["state", "local"])
 def test_stranded_state_explores_under_local_scope(scope):
     """Rooms a and b, both moves known, both explore budgets spent, no reward; the only option
     left to try starts in the start room s, which nothing leads back to (a new episode does).
     Greedy R-Max walks a known move; the local scope explores instead."""
-    planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.9, seed=0, joint_attributes=[[0]],
-                          explore_scope=scope)
-    s, a, b = (9, 0), (0, 0), (1, 0)
-    for start, end in ((s, a), (a, b), (b, a)):
-        choice = planner.choose(start, ())
-        assert choice.option == EXPLORE  # no option known yet
-        planner.record(choice, 0.0, end, (), False)
-    for start, end in ((a, b), (b, a)) * 2:
-        (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
-        planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
+    planner = rooms_planner(scope, explored=[(S, A), (A, B), (B, A)], known=[(A, B), (B, A)])
     assert not planner.vi.explore_active(planner.model).any() and planner.explore_rounds == 1
-    assert not planner.vi.reaches_optimism(planner.model, planner.observe_state(a, ()))
-    assert planner.vi.reaches_optimism(planner.model, planner.observe_state(s, ()))  # s -> a untried
-    chosen = planner.choose(a, ())
+    assert not planner.vi.reaches_optimism(planner.model, planner.observe_state(A, ()))
+    assert planner.vi.reaches_optimism(planner.model, planner.observe_state(S, ()))  # s -> a untried
+    chosen = planner.choose(A, ())
     if scope == "local":
         assert chosen.option == EXPLORE and planner.stranded_runs == 1
     else:
         assert chosen.option != EXPLORE and planner.stranded_runs == 0
-    assert planner.choose(a, (), evaluate=True).option != EXPLORE  # evaluation never explores here
+    assert planner.choose(A, (), evaluate=True).option != EXPLORE  # evaluation never explores here
 
 
 def test_a_far_but_reachable_target_is_not_stranded():
     """Rooms a-b-c, only c still has its explore run; with gamma 0.05 its value at a is tiny
     (0.25% of R-Max), yet the search finds it and the planner walks there."""
-    planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.05, seed=0, joint_attributes=[[0]],
-                          explore_scope="local")
-    a, b, c = (0, 0), (1, 0), (2, 0)
-    for start, end in ((a, b), (b, c)):
-        planner.record(planner.choose(start, ()), 0.0, end, (), False)
-    for start, end in ((a, b), (b, c)) * 2:
-        (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
-        planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
-    s_a, s_c = planner.observe_state(a, ()), planner.observe_state(c, ())
+    planner = rooms_planner("local", explored=[(A, B), (B, C)], known=[(A, B), (B, C)], gamma=0.05)
+    s_a, s_c = planner.observe_state(A, ()), planner.observe_state(C, ())
     assert planner.vi.explore_active(planner.model)[s_c]
     assert 0 < planner.values()[s_a] < 0.01 * planner.vi.vmax
     assert planner.vi.reaches_optimism(planner.model, s_a)
-    assert planner.choose(a, ()).option != EXPLORE and planner.stranded_runs == 0
+    assert planner.choose(A, ()).option != EXPLORE and planner.stranded_runs == 0
+
+
+@pytest.mark.parametrize("scope, rounds", [("state", 1), ("local", 2)])
+def test_budgets_grow_once_nothing_is_left_anywhere(scope, rounds):
+    """Rooms a and b with every budget spent and every option known: the local scope gives every
+    state N_explore more runs (and keeps that in its checkpoint); the paper's scope does not."""
+    planner = rooms_planner(scope, explored=[(A, B), (B, A)], known=[(A, B), (B, A)])
+    assert planner.explore_rounds == rounds
+    assert planner.vi.explore_active(planner.model).all() == (scope == "local")
+    assert planner.choose(A, ()).option == (EXPLORE if scope == "local" else 0)
+    clone = RMaxPlanner(**planner.state_dict()["config"])
+    clone.load_state_dict(planner.state_dict())
+    assert clone.explore_rounds == rounds and clone.vi.n_explore == rounds
 
 
 def test_hydra_config_selects_the_scope():
@@ -152,30 +167,10 @@ def test_hydra_config_selects_the_scope():
 
     _, env, eval_env, agent = build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=local")
     planner = agent.planner
-    assert planner.config["explore_scope"] == "local" and planner.stranded_explores
+    assert planner.config["explore_scope"] == "local" and planner.shared_explore
     room, sector = agent.spec.index("room"), agent.spec.index("sector")
     assert planner.vi.explore_location == tuple(sorted((room, sector)))
     for e in (env, eval_env):
         e.close()
     with pytest.raises(InstantiationException, match="explore_scope='room' is unknown"):
         build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=room")
-
-
-def test_budgets_grow_once_nothing_is_left_anywhere():
-    """The two-room model with every budget spent and every option known: the local scope gives
-    every state N_explore more runs (and says so in its checkpoint); the paper's scope does not."""
-    for scope, rounds in (("state", 1), ("local", 2)):
-        planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=0.9, seed=0, joint_attributes=[[0]],
-                              explore_scope=scope)
-        a, b = (0, 0), (1, 0)
-        for start, end in ((a, b), (b, a)):
-            planner.record(planner.choose(start, ()), 0.0, end, (), False)
-        for start, end in ((a, b), (b, a)) * 2:
-            (option,) = planner.model.applicable_options(planner.observe_state(start, ()))
-            planner.record(planner.choice_for(start, (), option), 0.0, end, (), False)
-        assert planner.explore_rounds == rounds
-        assert planner.vi.explore_active(planner.model).all() == (scope == "local")
-        assert planner.choose(a, ()).option == (EXPLORE if scope == "local" else 0)
-        clone = RMaxPlanner(**planner.state_dict()["config"])
-        clone.load_state_dict(planner.state_dict())
-        assert clone.explore_rounds == rounds and clone.vi.n_explore == rounds

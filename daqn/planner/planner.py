@@ -108,7 +108,7 @@ class RMaxPlanner:
             raise ValueError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
                              f"{', '.join(EXPLORE_SCOPES)}")
         location = None
-        self.stranded_explores = explore_scope == "local"
+        self.shared_explore = explore_scope == "local"
         if explore_scope == "local":
             if not self.joint or not self.joint[0]:
                 raise ValueError("RMaxPlanner: explore_scope='local' needs a location group in "
@@ -144,7 +144,7 @@ class RMaxPlanner:
         explore budget grows by N_explore (shared budgets give a hard-to-leave location N_explore
         random runs in all, where per-state budgets gave it one N_explore per key configuration)."""
         m, vi = self.model, self.vi
-        if not self.stranded_explores or not m.num_states or vi.n_explore == 0:
+        if not self.shared_explore or not m.num_states or vi.n_explore == 0:
             return
         while not vi.explore_active(m).any() and vi.known_options(m, m.tries.view(), True).all():
             self.explore_rounds += 1
@@ -201,7 +201,7 @@ class RMaxPlanner:
             best = vals.max()
             ties = opts[vals >= best - 1e-9 * max(1.0, abs(best))]
             option = int(ties[self.rng.integers(len(ties))]) if len(ties) > 1 else int(ties[0])
-            if (self.stranded_explores and not evaluate and best < 0.01 * self.vi.vmax
+            if (self.shared_explore and not evaluate and best < 0.01 * self.vi.vmax
                     and not self.vi.reaches_optimism(self.model, s)):
                 option = EXPLORE
                 self.stranded_runs += 1
