@@ -133,13 +133,11 @@ def replay_section(sizes: dict) -> dict:
 
 
 def density_section(sizes: dict) -> dict:
-    from benchmarks.atari_speed import _raw_ale_fps
     from benchmarks.density import measure_density_update_us
 
-    out = measure_density_update_us(**sizes["density"])
-    ale_us = 1e6 / _raw_ale_fps(1.0)  # one emulated frame, measured in this process
+    out = measure_density_update_us(**{"ale_frames": 2_000, **sizes["density"]})
     return {"density_update_us": out["density_update_us"],
-            "density_over_raw_ale_frame": round(out["density_update_us"] / ale_us, 3),
+            "density_over_raw_ale_frame": round(out["density_over_raw_ale_frame"], 3),
             "density_detail": out}
 
 

@@ -284,6 +284,8 @@ def test_transform_on_a_batched_env():
     env.close()
 
 
-def test_density_update_is_well_under_a_millisecond():
-    result = measure_density_update_us(frames=500)
-    assert 0 < result["density_update_us"] < 1000, result
+def test_density_update_costs_a_few_emulator_frames():
+    """The bonus runs once per agent step (4 emulator frames), so it should cost about as much as
+    the step. Measured as a ratio in this process: the shared machines' absolute speed varies."""
+    result = measure_density_update_us(frames=500, ale_frames=1_000)
+    assert 0 < result["density_over_raw_ale_frame"] < 10, result
