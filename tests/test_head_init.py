@@ -114,7 +114,11 @@ def test_new_option_head_starts_from_its_siblings_head(head_init):
     assert same == (head_init == "sibling")
     assert torch.equal(target[o2 + 1], weight[o1 + 1]) == (head_init == "sibling")  # target copied too
     assert agent.heads.copied == ({o2: o1} if head_init == "sibling" else {})
+    _, env2, _, resumed = build_agent("env=toy_mr", f"agent.network.head_init={head_init}")
+    resumed.load_state_dict(agent.state_dict(replay_max_bytes=0))
+    assert resumed.heads.copied == agent.heads.copied  # the record of copies survives a resume
     env.close()
+    env2.close()
 
 
 def test_evaluation_never_copies_heads():

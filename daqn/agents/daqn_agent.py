@@ -191,6 +191,7 @@ class DAQNAgent:
                 state["replay"] = self.replay.state_dict()
             if self.relabel is not None:
                 state["relabel_rng"] = self.relabel.rng.bit_generator.state
+            state["head_copies"] = dict(self.heads.copied)
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -201,6 +202,7 @@ class DAQNAgent:
                 self.replay.load_state_dict(state["replay"])
             if self.relabel is not None and "relabel_rng" in state:
                 self.relabel.rng.bit_generator.state = state["relabel_rng"]
+            self.heads.copied = dict(state.get("head_copies", {}))  # older checkpoints: none kept
 
 
 class _Sequence(TensorDictModuleBase):
