@@ -160,17 +160,24 @@ def test_budgets_grow_once_nothing_is_left_anywhere(scope, rounds):
     assert clone.explore_rounds == rounds and clone.vi.n_explore == rounds
 
 
-def test_hydra_config_selects_the_scope():
-    from hydra.errors import InstantiationException
-
+@pytest.mark.parametrize("env_name, l0", [("toy_mr", "oracle"), ("montezuma", "dqn"), ("venture", "dqn")])
+def test_hydra_config_selects_the_scope(env_name, l0):
+    """Every domain's abstraction names the joint location the shared budgets are keyed on."""
     from cli import build_agent
 
-    _, env, eval_env, agent = build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=local")
+    _, env, eval_env, agent = build_agent(f"env={env_name}", f"agent.l0={l0}", "agent.planner.explore_scope=local")
     planner = agent.planner
     assert planner.config["explore_scope"] == "local" and planner.shared_explore
     room, sector = agent.spec.index("room"), agent.spec.index("sector")
     assert planner.vi.explore_location == tuple(sorted((room, sector)))
     for e in (env, eval_env):
         e.close()
+
+
+def test_unknown_scope_is_refused_by_the_config():
+    from hydra.errors import InstantiationException
+
+    from cli import build_agent
+
     with pytest.raises(InstantiationException, match="explore_scope='room' is unknown"):
         build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=room")
