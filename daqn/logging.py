@@ -19,6 +19,7 @@ import math
 import os
 import secrets
 import shutil
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -182,7 +183,9 @@ class RunLogger:
             self._drop_partial_last_line()
             with open(self.metrics_path, newline="") as f:
                 header = next(csv.reader(f), None)
-            if header is None or tuple(header) != columns:
+            if header is not None and tuple(header) != columns and set(header) < set(columns):
+                self._widen(header, columns)
+            elif header is None or tuple(header) != columns:
                 raise ValueError(
                     f"cannot resume {self.metrics_path}: its header {header} differs from "
                     f"the columns asked for {list(columns)}"
@@ -194,6 +197,21 @@ class RunLogger:
             self._file = open(self.metrics_path, "w", newline="")
             self._write_line(columns)
         return columns
+
+    def _widen(self, header: list[str], columns: tuple[str, ...]) -> None:
+        """Rewrite metrics.csv under the wider ``columns`` (a run resumed by a newer daqn that
+        logs more), old rows keeping their values and the new columns left empty."""
+        rows = self.read_rows()
+        tmp = self.metrics_path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(columns), restval="", lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.metrics_path)
+        print(f"{self.metrics_path}: added the columns {[c for c in columns if c not in header]} "
+              "(empty in the rows before this resume)", file=sys.stderr)
 
     def _drop_partial_last_line(self) -> None:
         """Cut a last row left without its newline by a kill mid-write."""

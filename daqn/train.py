@@ -23,15 +23,13 @@ from tqdm.auto import tqdm
 
 from daqn.checkpoint import Checkpointer, StopRequest, rng_state, set_rng_state
 from daqn.config import register_configs
-from daqn.logging import RunLogger, write_run_info
+from daqn.logging import DEFAULT_COLUMNS, RunLogger, write_run_info
 from daqn.metrics import EpisodeTracker, RateMeter
 from daqn.planner.planner import HeadCapacityError
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-METRIC_COLUMNS = [
-    "frames", "fps", "train_reward", "eval_reward", "rooms_discovered", "l1_states",
-    "l1_options", "option_success_mean", "epsilon_mean", "loss",
-]
+# the planner's exploration state last: what a dashboard needs to tell a stuck run from a slow one
+METRIC_COLUMNS = [*DEFAULT_COLUMNS, "explore_options_left", "stranded_runs", "explore_rounds"]
 register_configs()
 
 

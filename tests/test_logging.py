@@ -116,6 +116,17 @@ def test_resume_rejects_different_columns_and_truncate_to_zero(tmp_path):
     assert [r[0] for r in read_csv(tmp_path / "metrics.csv")] == ["frames", "5"]
 
 
+def test_resume_with_more_columns_widens_the_file(tmp_path):
+    """A run resumed by a daqn that logs more columns keeps its rows; the new cells start empty."""
+    with RunLogger(tmp_path, columns=("frames", "fps")) as logger:
+        logger.log_scalars(10, {"fps": 1})
+        logger.log_scalars(20, {"fps": 2})
+    with RunLogger(tmp_path, columns=("frames", "fps", "stranded_runs"), resume=True) as logger:
+        assert logger.last_frames == 20 and logger.truncate_after(10) == 1
+        logger.log_scalars(20, {"fps": 3, "stranded_runs": 7})
+    assert read_csv(tmp_path / "metrics.csv") == [["frames", "fps", "stranded_runs"], ["10", "1", ""], ["20", "3", "7"]]
+
+
 def test_video_and_image_saved_for_csv(tmp_path):
     from PIL import Image
 

@@ -33,8 +33,10 @@ def test_run_writes_metrics_checkpoint_and_graph(finished_run):
     rows = read_metrics(run_dir)
     frames = [int(r["frames"]) for r in rows]
     assert frames == sorted(set(frames)) and frames[-1] >= 2000
-    for column in ("fps", "rooms_discovered", "l1_states", "l1_options", "epsilon_mean"):
+    for column in ("fps", "rooms_discovered", "l1_states", "l1_options", "epsilon_mean",
+                   "explore_options_left", "stranded_runs", "explore_rounds"):
         assert all(r[column] != "" for r in rows), column
+    assert int(rows[-1]["explore_rounds"]) >= 1
     assert any(r["eval_reward"] != "" for r in rows) and any(r["eval_reward"] == "" for r in rows)
     assert any(r["loss"] != "" for r in rows)
     assert int(rows[-1]["l1_states"]) >= 1 and int(rows[-1]["rooms_discovered"]) >= 1

@@ -174,7 +174,9 @@ class DAQNAgent:
         eps = sum(self._epsilons) / len(self._epsilons) if self._epsilons else None
         self._epsilons = []
         return {"l1_states": s["l1_states"], "l1_options": s["l1_options"],
-                "option_success_mean": s["option_success_mean"], "epsilon_mean": eps}
+                "option_success_mean": s["option_success_mean"], "epsilon_mean": eps,
+                "explore_options_left": s["explore_options_left"], "stranded_runs": s["stranded_runs"],
+                "explore_rounds": s["explore_rounds"]}
 
     def draw_graph(self, path):
         from daqn.planner.graph import draw_graph
