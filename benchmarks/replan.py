@@ -6,6 +6,10 @@ key values by factoring) plus a key-pickup option in some rooms. Every option is
 has two outcomes (success, or no change). One "update" is one finished option run
 (``planner.record``: model update + warm-started value iteration); we report the median.
 
+With ``explore_scope="local"`` the rooms are the joint location and every state has one explore
+run to share (a budget of 0 would leave nothing to share), so the figure includes the grouping
+of states into shared budgets that this scope adds to every replan.
+
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/replan.py``
 """
 from __future__ import annotations
@@ -18,10 +22,12 @@ import numpy as np
 from daqn.planner import RMaxPlanner
 
 
-def build_planner(size: int, seed: int = 0, m: int = 5) -> RMaxPlanner:
+def build_planner(size: int, seed: int = 0, m: int = 5, explore_scope: str = "state") -> RMaxPlanner:
     rng = np.random.default_rng(seed)
     rooms = max(2, size // 2)
-    planner = RMaxPlanner(2, 1, m=m, n_explore=0, head_capacity=10**9, seed=seed)
+    local = explore_scope == "local"
+    planner = RMaxPlanner(2, 1, m=m, n_explore=int(local), head_capacity=10**9, seed=seed,
+                          joint_attributes=[[0]] if local else (), explore_scope=explore_scope)
     model = planner.model
     for r in range(rooms):
         for k in (0, 1):
@@ -43,11 +49,12 @@ def build_planner(size: int, seed: int = 0, m: int = 5) -> RMaxPlanner:
     return planner
 
 
-def measure_replan_ms(sizes=(100, 1000, 5000), updates: int = 50, seed: int = 0) -> dict:
+def measure_replan_ms(sizes=(100, 1000, 5000), updates: int = 50, seed: int = 0,
+                      explore_scope: str = "state") -> dict:
     """Median ms of one model update + warm-started replan, per number of abstract states."""
     out = {}
     for size in sizes:
-        planner = build_planner(size, seed)
+        planner = build_planner(size, seed, explore_scope=explore_scope)
         rng = np.random.default_rng(seed + 1)
         model = planner.model
         record_ms, replan_ms, sweeps = [], [], []

@@ -114,10 +114,15 @@ def replan_section(sizes: dict) -> dict:
     detail = measure_replan_ms(sizes=(100, 1000, 5000), **sizes["replan"])
     medians = {k: v["median_replan_ms"] for k, v in detail.items()}
     base = medians.get("100")
+    local = measure_replan_ms(sizes=(100, 1000), explore_scope="local", **sizes["replan"])
+    local_medians = {k: v["median_replan_ms"] for k, v in local.items()}
     return {
         "replan_ms": medians,
         "replan_growth_over_100": {k: round(v / base, 2) for k, v in medians.items()} if base else None,
         "replan_target_ms_at_1000": REPLAN_TARGET_MS,
+        # agent.planner.explore_scope=local: the shared-budget grouping on top of every replan
+        "replan_ms_local": local_medians,
+        "replan_local_over_state": {k: round(v / medians[k], 2) for k, v in local_medians.items() if medians.get(k)},
         "replan_detail": detail,
     }
 

@@ -123,3 +123,15 @@ def test_optimizer_step_benchmark_reports_every_setting_against_the_old_one():
     assert set(out["ms_per_step"]) == {f"{k}_flush_{f}" for k, f in SETTINGS}
     assert out["ratio_over_per_tensor_unflushed"]["per_tensor_flush_False"] == 1.0
     assert all(v > 0 for v in out["ms_per_step"].values())
+
+
+def test_replan_section_times_both_explore_scopes():
+    from benchmarks.replan import build_planner
+
+    assert build_planner(100, explore_scope="local").shared_explore
+    assert not build_planner(100).shared_explore
+    out = suite.run_suite(sections=["replan"], sizes={"replan": {"updates": 5}})
+    assert out["errors"] == {}
+    assert set(out["replan_ms"]) == {"100", "1000", "5000"} and set(out["replan_ms_local"]) == {"100", "1000"}
+    for k, v in out["replan_ms_local"].items():
+        assert v > 0 and out["replan_local_over_state"][k] == pytest.approx(v / out["replan_ms"][k], abs=0.01)
