@@ -160,6 +160,63 @@ def test_budgets_grow_once_nothing_is_left_anywhere(scope, rounds):
     assert clone.explore_rounds == rounds and clone.vi.n_explore == rounds
 
 
+def death_room_planner(d_alive=False):
+    """Rooms a and b under the local scope (N_explore = 1, m = 2): the first round of budgets is
+    spent and renewed; in the second, a's explore run falls into room d and dies, and the move
+    a -> d, tried m times, always ends the episode there (``d_alive``: an episode starts in d once)."""
+    planner = rooms_planner("local", explored=[(A, B), (B, A)], known=[(A, B), (B, A)])
+    assert planner.explore_rounds == 2
+    c = planner.choose(A, ())
+    assert c.option == EXPLORE
+    planner.record(c, 0.0, D, (), True)
+    if d_alive:
+        planner.observe_state(D, ())
+    (to_d,) = [o for o in planner.model.applicable_options(planner.observe_state(A, ()))
+               if planner.model.option_diff[o] == ((0, A[0], D[0]),)]
+    for _ in range(2):
+        planner.record(planner.choice_for(A, (), to_d), 0.0, D, (), True)
+    c = planner.choose(B, ())
+    assert c.option == EXPLORE
+    planner.record(c, 0.0, A, (), False)
+    return planner
+
+
+D = (5, 0)
+
+
+def test_a_room_seen_only_at_death_does_not_hold_back_new_budgets():
+    """d has no options and so keeps its explore run, but no run can start there: once a and b
+    have spent theirs, every budget grows."""
+    planner = death_room_planner()
+    s_d = planner.model.state_index[D]
+    assert not planner.model.alive[s_d] and planner.vi.explore_active(planner.model)[s_d]
+    assert planner.explore_rounds == 3
+    assert planner.choose(A, ()).option == EXPLORE and planner.stranded_runs == 0
+
+
+def test_a_way_that_always_ends_the_episode_is_no_way_out():
+    """Room d reached alive once (an episode started there) keeps its explore run, so budgets do
+    not grow; from a the only way to d always dies, so a is stranded and explores."""
+    planner = death_room_planner(d_alive=True)
+    assert planner.explore_rounds == 2
+    s_a = planner.observe_state(A, ())
+    assert planner.vi.optimism_sources(planner.model)[planner.model.state_index[D]]
+    assert not planner.vi.reaches_optimism(planner.model, s_a)
+    assert planner.choose(A, ()).option == EXPLORE and planner.stranded_runs == 1
+    clone = RMaxPlanner(**planner.state_dict()["config"])
+    clone.load_state_dict(planner.state_dict())
+    np.testing.assert_array_equal(clone.model.alive.view(), planner.model.alive.view())
+
+
+def test_grown_budgets_do_not_follow_a_resume_with_per_state_budgets():
+    planner = rooms_planner("local", explored=[(A, B), (B, A)], known=[(A, B), (B, A)])
+    assert planner.explore_rounds == 2
+    config = {**planner.state_dict()["config"], "explore_scope": "state"}
+    clone = RMaxPlanner(**config)
+    clone.load_state_dict(planner.state_dict())
+    assert clone.explore_rounds == 1 and clone.vi.n_explore == 1
+
+
 @pytest.mark.parametrize("env_name, l0", [("toy_mr", "oracle"), ("montezuma", "dqn"), ("venture", "dqn")])
 def test_hydra_config_selects_the_scope(env_name, l0):
     """Every domain's abstraction names the joint location the shared budgets are keyed on."""

@@ -121,6 +121,9 @@ class FactoredModel:
         self._attrs_np = np.zeros((0, num_attributes), np.int64)
         self._preds_np = np.zeros((0, num_predicates), bool)
         self.explore_count = GrowArray(np.int64)
+        # reached other than at an episode's end (a decision point, or a run ended there alive):
+        # only such states can still use an explore run or an untried option
+        self.alive = GrowArray(bool)
         # options
         self.option_index: dict[tuple, int] = {}
         self.option_diff: list[Diff] = []
@@ -194,6 +197,7 @@ class FactoredModel:
         self._attrs_np = np.vstack([self._attrs_np, np.asarray(key, np.int64)[None]])
         self._preds_np = np.vstack([self._preds_np, np.asarray(pkey, bool).reshape(1, -1)])
         self.explore_count.append(0)
+        self.alive.append(False)
         self.state_pairs.append([])
         for e in self._pending.pop(key, ()):  # outcomes that led here are now resolved
             self.entry_next[e] = idx
@@ -364,6 +368,7 @@ class FactoredModel:
             "success_window": self.success_window,
             "states": list(zip(self.state_attrs, self.state_preds)),
             "explore_count": self.explore_count.tolist(),
+            "alive": self.alive.tolist(),
             "options": list(zip(self.option_diff, self.option_preds)),
             "tries": self.tries.tolist(),
             "reward_sum": self.reward_sum.tolist(),
@@ -383,6 +388,8 @@ class FactoredModel:
         for attrs, preds in sd["states"]:
             m.add_state(attrs, preds)
         m.explore_count = GrowArray(np.int64, sd["explore_count"])
+        # checkpoints from before the flag: every state counts as reached alive (as it did then)
+        m.alive = GrowArray(bool, sd.get("alive", [True] * len(sd["states"])))
         for diff, preds in sd["options"]:
             m.add_option(diff, preds)
         m.tries = GrowArray(np.int64, sd["tries"])

@@ -131,22 +131,28 @@ class RMaxPlanner:
         self.last_replan_ms = 0.0
 
     # ---------------------------------------------------------------- planning
-    def observe_state(self, abstract, predicates) -> int:
-        """Index of an abstract state, adding it on its first visit."""
+    def observe_state(self, abstract, predicates, alive: bool = True) -> int:
+        """Index of an abstract state, adding it on its first visit; ``alive=False``: seen only
+        as the end of an episode so far (see ``FactoredModel.alive``)."""
         n = self.model.num_states
         idx = self.model.add_state(abstract, predicates)
         if self.model.num_states != n:
             self._dirty[True] = self._dirty[False] = True
+        if alive:
+            self.model.alive[idx] = True
         return idx
 
     def _renew_spent_budgets(self) -> None:
-        """explore_scope=local: once no explore run and no unknown option is left anywhere, every
-        explore budget grows by N_explore (shared budgets give a hard-to-leave location N_explore
-        random runs in all, where per-state budgets gave it one N_explore per key configuration)."""
+        """explore_scope=local: once no explore run, unknown option or reward is left at any state
+        reached alive, every explore budget grows by N_explore (shared budgets give a
+        hard-to-leave location N_explore random runs in all, where per-state budgets gave it one
+        N_explore per key configuration; a known reward is exploited, not explored past).
+        Explore runs a stranded state took beyond its budget count against its later rounds:
+        they were random runs from there too."""
         m, vi = self.model, self.vi
         if not self.shared_explore or not m.num_states or vi.n_explore == 0:
             return
-        while not vi.explore_active(m).any() and vi.known_options(m, m.tries.view(), True).all():
+        while not vi.optimism_sources(m).any():
             self.explore_rounds += 1
             vi.n_explore = self.config["n_explore"] * self.explore_rounds
 
@@ -255,7 +261,7 @@ class RMaxPlanner:
         Returns ``{"diff", "success", "new_state", "new_option"}``.
         """
         n_states, n_opts = self.model.num_states, self.model.num_options
-        end = self.observe_state(end_abstract, end_predicates)
+        end = self.observe_state(end_abstract, end_predicates, alive=not terminal)
         diff = diff_between(choice.start, self.model.state_attrs[end], self.joint)
         success = False
         if choice.option == EXPLORE:
@@ -316,7 +322,8 @@ class RMaxPlanner:
         self.rng.bit_generator.state = sd["rng"]
         self.option_runs = sd["option_runs"]
         self.stranded_runs = sd.get("stranded_runs", 0)
-        self.explore_rounds = sd.get("explore_rounds", 1)
+        # grown budgets belong to shared ones: a run resumed with explore_scope=state starts over at N
+        self.explore_rounds = sd.get("explore_rounds", 1) if self.shared_explore else 1
         self.vi.n_explore = self.config["n_explore"] * self.explore_rounds
         self.evaluate_mode = sd["evaluate_mode"]
         self._V = {k: np.asarray(v, np.float64).copy() for k, v in sd["V"].items()}

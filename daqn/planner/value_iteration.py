@@ -113,17 +113,30 @@ class ValueIteration:
             known &= strong | (tries >= self.m_weak)
         return known
 
-    def reaches_optimism(self, model: FactoredModel, state: int) -> bool:
-        """True when known options lead from ``state`` to an explore run, an unknown option or
-        a rewarding option (R-Max planning). An exact search: after a warm-started solve the
-        value of a state cut off from all of them is only small, not zero."""
+    def optimism_sources(self, model: FactoredModel) -> np.ndarray:
+        """bool [S]: what R-Max is drawn to: the state's explore run is still available, or an
+        option there is not yet known or has paid a reward. States seen only at an episode's end
+        are left out: nothing can be done there."""
         a = self._structure(model)
         st = model.statistics()
         known = self.known_options(model, st["tries"], True)[a["pair_option"]]
-        rewarding = st["reward_sum"][a["pair_option"]] > 0
-        source = self.explore_active(model).copy()
-        np.logical_or.at(source, a["pair_state"], ~known | rewarding)
+        out = self.explore_active(model).copy()
+        np.logical_or.at(out, a["pair_state"], ~known | (st["reward_sum"][a["pair_option"]] > 0))
+        return out & model.alive.view()
+
+    def reaches_optimism(self, model: FactoredModel, state: int) -> bool:
+        """True when known options lead from ``state`` to an explore run, an unknown option or
+        a rewarding option (R-Max planning). An exact search: after a warm-started solve the
+        value of a state cut off from all of them is only small, not zero. Outcomes that always
+        ended the episode lead nowhere (``solve`` gives them no weight either)."""
+        a = self._structure(model)
+        st = model.statistics()
+        known = self.known_options(model, st["tries"], True)[a["pair_option"]]
+        source = self.optimism_sources(model)
         step = known[a["entry_pair"]] if len(a["entry_pair"]) else np.zeros(0, bool)
+        if len(a["entry_pair"]):
+            count = st["outcome_count"][a["entry_outcome"]]
+            step &= (count > 0) & (st["outcome_terminal"][a["entry_outcome"]] < count)
         frm = a["pair_state"][a["entry_pair"][step]]
         to = np.where(a["entry_next"][step] == UNDISCOVERED, frm, a["entry_next"][step])
         reached = np.zeros(model.num_states, bool)
