@@ -101,11 +101,14 @@ def test_scope_survives_a_checkpoint():
     np.testing.assert_array_equal(clone.vi.explore_active(clone.model), planner.vi.explore_active(planner.model))
 
 
-def rooms_planner(scope, explored, known, gamma=0.9):
-    """A planner over one-attribute rooms (plus a constant) with N_explore = 1 and m = 2: one
-    explore run along each ``explored`` move (discovering it), then m runs of each ``known`` move."""
+def rooms_planner(scope, explored, known, gamma=0.9, seen=()):
+    """A planner over one-attribute rooms (plus a constant) with N_explore = 1 and m = 2: the
+    ``seen`` rooms observed first, one explore run along each ``explored`` move (discovering it),
+    then m runs of each ``known`` move."""
     planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=gamma, seed=0, joint_attributes=[[0]],
                           explore_scope=scope)
+    for state in seen:
+        planner.observe_state(state, ())
     for start, end in explored:
         choice = planner.choose(start, ())
         assert choice.option == EXPLORE  # nothing known from here yet
@@ -206,6 +209,23 @@ def test_a_way_that_always_ends_the_episode_is_no_way_out():
     clone = RMaxPlanner(**planner.state_dict()["config"])
     clone.load_state_dict(planner.state_dict())
     np.testing.assert_array_equal(clone.model.alive.view(), planner.model.alive.view())
+
+
+@pytest.mark.parametrize("episode_start", [False, True])
+def test_budgets_grow_when_an_episode_starts_out_of_reach_of_everything_left(episode_start):
+    """Rooms s -> a <-> b, every move known and every budget spent but room x's, which no known
+    move leads to (a key configuration reached once): the planner is stranded in s, where
+    episodes start. Mid-episode it explores once; at an episode's start the budgets grow."""
+    planner = rooms_planner("local", explored=[(S, A), (A, B), (B, A)], known=[(S, A), (A, B), (B, A)],
+                            seen=[(7, 0)])  # room x, reached alive, its explore run unused
+    assert planner.explore_rounds == 1 and planner.vi.optimism_sources(planner.model).any()
+    assert not planner.vi.reaches_optimism(planner.model, planner.observe_state(S, ()))
+    chosen = planner.choose(S, (), episode_start=episode_start)
+    assert planner.explore_rounds == (2 if episode_start else 1)
+    assert planner.stranded_runs == (0 if episode_start else 1)
+    assert chosen.option == EXPLORE  # s's own budget is back (or s explores, stranded)
+    assert planner.choose(S, (), evaluate=True, episode_start=True).option != EXPLORE
+    assert planner.explore_rounds == (2 if episode_start else 1)  # evaluation never renews
 
 
 def test_grown_budgets_do_not_follow_a_resume_with_per_state_budgets():

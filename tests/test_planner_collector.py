@@ -104,3 +104,22 @@ def test_state_dict_roundtrip_and_bad_input():
     with pytest.raises(ValueError, match="total_frames"):
         PlannerCollector(ChainEnv(), ScriptedPolicy(), planner, frames_per_batch=2, total_frames=-5)
     assert list(PlannerCollector(ChainEnv(), ScriptedPolicy(), planner, frames_per_batch=2, total_frames=0)) == []
+
+
+class StartRecordingPlanner(RMaxPlanner):
+    """The real planner, also remembering which choices the collector marked as episode starts."""
+
+    def choose(self, abstract, predicates, evaluate=None, episode_start=False):
+        self.starts = getattr(self, "starts", []) + [bool(episode_start)]
+        return super().choose(abstract, predicates, evaluate, episode_start)
+
+
+def test_episode_starts_are_marked_for_the_planner():
+    env = ChainEnv(max_steps=60, step_cap=20)
+    planner = StartRecordingPlanner(4, 2, m=3, n_explore=8, gamma=0.95, seed=0)
+    collector = PlannerCollector(env, ScriptedPolicy(0, use_epsilon=False), planner, frames_per_batch=40,
+                                 total_frames=400, step_cap=500)
+    for _ in collector:
+        pass
+    assert planner.starts[0] and sum(planner.starts) == collector.episodes + 1  # the first reset too
+    assert not all(planner.starts)

@@ -119,8 +119,10 @@ class PlannerCollector:
         else:
             td.update(values)
 
-    def _start_option(self, b: int, abstract: np.ndarray, predicates: np.ndarray) -> None:
-        self._choices[b] = self.planner.choose(abstract, predicates, evaluate=self.evaluate)
+    def _start_option(self, b: int, abstract: np.ndarray, predicates: np.ndarray,
+                      episode_start: bool = False) -> None:
+        self._choices[b] = self.planner.choose(abstract, predicates, evaluate=self.evaluate,
+                                               episode_start=episode_start)
         self._steps[b] = 0
         self._option_reward[b] = 0.0
         self._option_cache = None
@@ -132,7 +134,7 @@ class PlannerCollector:
         abstract, preds = self._flat(self._td, "abstract", n), self._flat(self._td, "predicates", m)
         for b in range(self.num_envs):
             if self._choices[b] is None:
-                self._start_option(b, abstract[b], preds[b])
+                self._start_option(b, abstract[b], preds[b], episode_start=True)
 
     # ------------------------------------------------------------------ loop
     def _collect_batch(self) -> TensorDictBase:
@@ -168,7 +170,7 @@ class PlannerCollector:
                         self.episode_rewards.append(float(self._episode_reward[b]))
                         self._episode_reward[b] = 0.0
                     # after a reset the root holds the new episode's first state
-                    self._start_option(b, root_abs[b], root_pred[b])
+                    self._start_option(b, root_abs[b], root_pred[b], episode_start=bool(done[b]))
         self._write_option_keys(td)
         self._td = td
         batch = torch.stack(steps, dim=len(self.batch_shape))

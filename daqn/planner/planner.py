@@ -153,8 +153,21 @@ class RMaxPlanner:
         if not self.shared_explore or not m.num_states or vi.n_explore == 0:
             return
         while not vi.optimism_sources(m).any():
-            self.explore_rounds += 1
-            vi.n_explore = self.config["n_explore"] * self.explore_rounds
+            self._new_explore_round()
+
+    def _new_explore_round(self) -> None:
+        """Every explore budget grows by N_explore (explore_scope=local)."""
+        self.explore_rounds += 1
+        self.vi.n_explore = self.config["n_explore"] * self.explore_rounds
+        self._dirty[True] = True
+
+    def _stranded(self, state: int, best_q: float) -> bool:
+        """explore_scope=local: the best option is worth next to nothing (< 1% of R-Max) and no
+        explore run, unknown option or reward is reachable from ``state`` over known options.
+        Such a state explores; at an episode's start it means every source left is out of reach
+        for good (a rarely reached key configuration's last explore run), so budgets grow."""
+        return (self.shared_explore and best_q < 0.01 * self.vi.vmax
+                and not self.vi.reaches_optimism(self.model, state))
 
     def replan(self, optimistic: bool = True) -> None:
         """Warm-started value iteration (R-Max when optimistic, else evaluation planning)."""
@@ -195,20 +208,26 @@ class RMaxPlanner:
         rate = self.model.success_rate(option)
         return 1.0 if rate is None else max(self.min_epsilon, 1.0 - rate)
 
-    def choose(self, abstract, predicates, evaluate: bool | None = None) -> OptionChoice:
+    def choose(self, abstract, predicates, evaluate: bool | None = None,
+               episode_start: bool = False) -> OptionChoice:
         """Greedy option at ``abstract`` (random tie-breaking); evaluation mode plans over known
-        options only and falls back to explore where none is known."""
+        options only and falls back to explore where none is known. ``episode_start``: the
+        state an episode begins in (explore_scope=local renews the budgets when nothing worth
+        trying is reachable even from there, see :meth:`_stranded`)."""
         evaluate = self.evaluate_mode if evaluate is None else bool(evaluate)
         q = self.q_values(abstract, predicates, evaluate)
         s = self.model.state_index[tuple(int(v) for v in np.asarray(abstract).reshape(-1))]
+        if (q and episode_start and not evaluate and self.config["n_explore"] > 0
+                and self._stranded(s, max(q.values()))):
+            self._new_explore_round()
+            q = self.q_values(abstract, predicates, evaluate)
         if q:
             opts = np.fromiter(q.keys(), np.int64, len(q))
             vals = np.fromiter(q.values(), np.float64, len(q))
             best = vals.max()
             ties = opts[vals >= best - 1e-9 * max(1.0, abs(best))]
             option = int(ties[self.rng.integers(len(ties))]) if len(ties) > 1 else int(ties[0])
-            if (self.shared_explore and not evaluate and best < 0.01 * self.vi.vmax
-                    and not self.vi.reaches_optimism(self.model, s)):
+            if not evaluate and self._stranded(s, best):
                 option = EXPLORE
                 self.stranded_runs += 1
         else:
