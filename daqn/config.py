@@ -161,7 +161,11 @@ class EvalConfig:
 @dataclass
 class CheckpointConfig:
     every_frames: int = 100_000
+    # the replay goes into periodic checkpoints up to this size (they must stay quick to write)
     replay_max_bytes: int = 256 * 2**20
+    # ... and into the last checkpoint of a stopped or finished run up to this one: a run
+    # stopped for the night resumes with its L0's data (1M grid transitions are about 0.8 GB)
+    replay_max_bytes_on_stop: int = 4 * 2**30
 
 
 @dataclass

@@ -122,7 +122,11 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         set_rng_state(state["rng"])
         frames, eval_reward = state["frames"], state["eval_reward"]
         logger.truncate_after(frames)
-        print(f"resumed {run_dir} at frame {frames}")
+        kept = ""
+        if "learner" in state["agent"]:
+            kept = (" with its replay" if "replay" in state["agent"] else
+                    " without its replay (over checkpoint.replay_max_bytes: the L0 refills it)")
+        print(f"resumed {run_dir} at frame {frames}{kept}")
     elif cfg.resume:  # killed before its first checkpoint: start over in the same directory
         logger.truncate_after(0)
         print(f"resume=true but {run_dir} has no checkpoint yet: starting at frame 0")
@@ -132,10 +136,12 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
     next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
 
-    def save_checkpoint():
+    def save_checkpoint(last: bool = False):
+        limit = cfg.checkpoint.replay_max_bytes
+        if last:
+            limit = max(limit, cfg.checkpoint.replay_max_bytes_on_stop)
         ckpt.save({
-            "frames": frames, "eval_reward": eval_reward, "agent": agent.state_dict(
-                replay_max_bytes=cfg.checkpoint.replay_max_bytes),
+            "frames": frames, "eval_reward": eval_reward, "agent": agent.state_dict(replay_max_bytes=limit),
             "tracker": tracker.state_dict(), "rng": rng_state(),
             "config": OmegaConf.to_container(cfg, resolve=True),
         })
@@ -195,7 +201,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         finally:
             collector.shutdown()
     bar.close()
-    save_checkpoint()
+    save_checkpoint(last=True)
     if stop.received:
         logger.close()
         print(f"\n{stop.received}: stopped at frame {frames}, checkpoint {ckpt.path}; continue with the same "

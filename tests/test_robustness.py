@@ -65,18 +65,21 @@ def _start_and_wait_for_rows(overrides, run_dir, rows, **popen):
 
 def test_sigterm_writes_a_last_checkpoint_and_resume_continues(tmp_path):
     run_dir = tmp_path / "stopped"
-    # no periodic checkpoint before the signal: everything kept comes from the stop itself
+    # no periodic checkpoint before the signal: everything kept comes from the stop itself; the
+    # replay is too big for a periodic checkpoint but goes into the last one
     overrides = [*QUICK, "total_frames=6000", "checkpoint.every_frames=100000",
-                 "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
+                 "checkpoint.replay_max_bytes=0", "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
     proc = _start_and_wait_for_rows(overrides, run_dir, rows=3)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, out[-2000:]
-    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)["frames"]
+    last = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    saved = last["frames"]
     assert 1500 <= saved < 6000
+    assert "replay" in last["agent"] and len(last["agent"]["replay"]["last_serial"]) == 1
     assert f"SIGTERM: stopped at frame {saved}" in out and "resume=true" in out
     resumed = daqn_train(*overrides, "resume=true")
-    assert f"resumed {run_dir} at frame {saved}" in resumed.stdout
+    assert f"resumed {run_dir} at frame {saved} with its replay" in resumed.stdout
     frames = [int(r["frames"]) for r in read_metrics(run_dir)]
     assert frames == sorted(set(frames)) and frames[-1] >= 6000
 
