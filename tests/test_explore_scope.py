@@ -119,7 +119,7 @@ def rooms_planner(scope, explored, known, gamma=0.9, seen=()):
     return planner
 
 
-S, A, B, C = (9, 0), (0, 0), (1, 0), (2, 0)
+S, A, B, C, D = (9, 0), (0, 0), (1, 0), (2, 0), (5, 0)
 
 
 @pytest.mark.parametrize("scope", ["state", "local"])
@@ -182,9 +182,6 @@ def death_room_planner(d_alive=False):
     assert c.option == EXPLORE
     planner.record(c, 0.0, A, (), False)
     return planner
-
-
-D = (5, 0)
 
 
 def test_a_room_seen_only_at_death_does_not_hold_back_new_budgets():
