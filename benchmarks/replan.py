@@ -31,7 +31,7 @@ def build_planner(size: int, seed: int = 0, m: int = 5, explore_scope: str = "st
     model = planner.model
     for r in range(rooms):
         for k in (0, 1):
-            model.add_state((r, k), (r % 7 == 0,))
+            planner.observe_state((r, k), (r % 7 == 0,))  # reached alive, as in a run
     for r in range(rooms):
         preds = (r % 7 == 0,)
         for t in rng.choice(rooms, 4, replace=False):

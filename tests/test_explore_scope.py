@@ -225,6 +225,15 @@ def test_budgets_grow_when_an_episode_starts_out_of_reach_of_everything_left(epi
     assert planner.explore_rounds == (2 if episode_start else 1)  # evaluation never renews
 
 
+def test_no_budgets_grow_before_a_state_is_reached_alive():
+    """Only episode ends seen so far (a model filled by hand, or from terminal runs): nothing to
+    draw a budget on, so replanning neither loops nor renews."""
+    planner = RMaxPlanner(2, 0, m=2, n_explore=1, joint_attributes=[[0]], explore_scope="local")
+    planner.model.add_state(A, ())
+    planner.replan()
+    assert planner.explore_rounds == 1
+
+
 def test_grown_budgets_do_not_follow_a_resume_with_per_state_budgets():
     planner = rooms_planner("local", explored=[(A, B), (B, A)], known=[(A, B), (B, A)])
     assert planner.explore_rounds == 2

@@ -150,7 +150,8 @@ class RMaxPlanner:
         Explore runs a stranded state took beyond its budget count against its later rounds:
         they were random runs from there too."""
         m, vi = self.model, self.vi
-        if not self.shared_explore or not m.num_states or vi.n_explore == 0:
+        # with no state reached alive yet no new budget could ever be drawn on (nor end the loop)
+        if not self.shared_explore or not m.alive.view().any() or vi.n_explore == 0:
             return
         while not vi.optimism_sources(m).any():
             self._new_explore_round()
