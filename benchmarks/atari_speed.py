@@ -11,21 +11,31 @@ import sys
 import time
 
 
-def _raw_ale_fps(seconds: float) -> float:
+def ale_stepper():
+    """A bare ALE Montezuma's Revenge at frame skip 1 (the per-frame cost every Atari run pays):
+    returns ``step(n)``, which emulates n frames, restarting the game when it ends."""
     import ale_py
     import gymnasium as gym
 
     gym.register_envs(ale_py)
     env = gym.make("ALE/MontezumaRevenge-v5", frameskip=1, repeat_action_probability=0.0)
     env.reset(seed=0)
-    ale = env.unwrapped.ale
-    actions = env.unwrapped._action_set
-    frames, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        for i in range(100):
+    ale, actions = env.unwrapped.ale, env.unwrapped._action_set
+
+    def step(n: int) -> None:
+        for i in range(n):
             ale.act(actions[i % len(actions)])
             if ale.game_over():
                 ale.reset_game()
+
+    return step
+
+
+def _raw_ale_fps(seconds: float) -> float:
+    step = ale_stepper()
+    frames, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        step(100)
         frames += 100
     return frames / (time.perf_counter() - start)
 

@@ -1,6 +1,6 @@
 """Cost of one pseudo-count bonus (density update + bonus) on a 42x42, 8-level frame.
 
-Run: ``OMP_NUM_THREADS=1 python benchmarks/density.py`` (prints JSON).
+Run: ``OMP_NUM_THREADS=1 python -m benchmarks.density`` (prints JSON).
 """
 
 from __future__ import annotations
@@ -10,26 +10,8 @@ import time
 
 import numpy as np
 
+from benchmarks.atari_speed import ale_stepper
 from daqn.agents.pseudocount import PixelDensityModel, PseudoCounter
-
-
-def _ale_stepper():
-    """A bare ALE Montezuma's Revenge at frame skip 1: the per-frame cost every Atari run pays."""
-    import ale_py
-    import gymnasium as gym
-
-    gym.register_envs(ale_py)
-    env = gym.make("ALE/MontezumaRevenge-v5", frameskip=1, repeat_action_probability=0.0)
-    env.reset(seed=0)
-    ale, actions = env.unwrapped.ale, env.unwrapped._action_set
-
-    def step(n: int) -> None:
-        for i in range(n):
-            ale.act(actions[i % len(actions)])
-            if ale.game_over():
-                ale.reset_game()
-
-    return step
 
 
 def measure_density_update_us(frames: int = 2000, seed: int = 0, ale_frames: int = 0) -> dict:
@@ -56,7 +38,7 @@ def measure_density_update_us(frames: int = 2000, seed: int = 0, ale_frames: int
     counter = PseudoCounter(PixelDensityModel((42, 42), levels=8))
     for frame in sequence:  # warm-up
         counter.bonus(frame)
-    ale_step = _ale_stepper() if ale_frames > 0 else None
+    ale_step = ale_stepper() if ale_frames > 0 else None
     if ale_step is not None:
         ale_step(ale_frames)  # warm-up
     block = frames // 5
