@@ -7,8 +7,8 @@ has two outcomes (success, or no change). One "update" is one finished option ru
 (``planner.record``: model update + warm-started value iteration); we report the median.
 
 With ``explore_scope="local"`` the rooms are the joint location and every state has one explore
-run to share (a budget of 0 would leave nothing to share), so the figure includes the grouping
-of states into shared budgets that this scope adds to every replan.
+run to share (a budget of 0 would leave nothing to share), so the figure includes what this
+scope adds to every replan: the grouping into shared budgets and the check for anything left.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/replan.py``
 """

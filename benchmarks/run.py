@@ -120,7 +120,7 @@ def replan_section(sizes: dict) -> dict:
         "replan_ms": medians,
         "replan_growth_over_100": {k: round(v / base, 2) for k, v in medians.items()} if base else None,
         "replan_target_ms_at_1000": REPLAN_TARGET_MS,
-        # agent.planner.explore_scope=local: the shared-budget grouping on top of every replan
+        # agent.planner.explore_scope=local: shared-budget grouping and renewal check on every replan
         "replan_ms_local": local_medians,
         "replan_local_over_state": {k: round(v / medians[k], 2) for k, v in local_medians.items() if medians.get(k)},
         "replan_detail": detail,

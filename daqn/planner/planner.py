@@ -218,17 +218,18 @@ class RMaxPlanner:
         evaluate = self.evaluate_mode if evaluate is None else bool(evaluate)
         q = self.q_values(abstract, predicates, evaluate)
         s = self.model.state_index[tuple(int(v) for v in np.asarray(abstract).reshape(-1))]
-        if (q and episode_start and not evaluate and self.config["n_explore"] > 0
-                and self._stranded(s, max(q.values()))):
+        stranded = bool(q) and not evaluate and self._stranded(s, max(q.values()))
+        if stranded and episode_start and self.config["n_explore"] > 0:
             self._new_explore_round()
             q = self.q_values(abstract, predicates, evaluate)
+            stranded = self._stranded(s, max(q.values()))
         if q:
             opts = np.fromiter(q.keys(), np.int64, len(q))
             vals = np.fromiter(q.values(), np.float64, len(q))
             best = vals.max()
             ties = opts[vals >= best - 1e-9 * max(1.0, abs(best))]
             option = int(ties[self.rng.integers(len(ties))]) if len(ties) > 1 else int(ties[0])
-            if not evaluate and self._stranded(s, best):
+            if stranded:
                 option = EXPLORE
                 self.stranded_runs += 1
         else:

@@ -119,7 +119,10 @@ class ValueIteration:
         are left out: nothing can be done there."""
         a = self._structure(model)
         st = model.statistics()
-        known = self.known_options(model, st["tries"], True)[a["pair_option"]]
+        return self._sources(model, a, st, self.known_options(model, st["tries"], True)[a["pair_option"]])
+
+    def _sources(self, model: FactoredModel, a: dict, st: dict, known: np.ndarray) -> np.ndarray:
+        """:meth:`optimism_sources` from the structure, statistics and per-pair known flags."""
         out = self.explore_active(model).copy()
         np.logical_or.at(out, a["pair_state"], ~known | (st["reward_sum"][a["pair_option"]] > 0))
         return out & model.alive.view()
@@ -132,7 +135,7 @@ class ValueIteration:
         a = self._structure(model)
         st = model.statistics()
         known = self.known_options(model, st["tries"], True)[a["pair_option"]]
-        source = self.optimism_sources(model)
+        source = self._sources(model, a, st, known)
         step = known[a["entry_pair"]] if len(a["entry_pair"]) else np.zeros(0, bool)
         if len(a["entry_pair"]):
             count = st["outcome_count"][a["entry_outcome"]]
