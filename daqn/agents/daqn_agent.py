@@ -18,6 +18,7 @@ from daqn.agents.head_init import HEAD_INITS, sibling_option
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
+from daqn.agents.success_replay import SuccessReplay
 from daqn.planner.collector import PlannerCollector
 from daqn.planner.planner import RMaxPlanner
 
@@ -85,7 +86,7 @@ class DAQNAgent:
 
     def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
                  network=None, replay=None, optim=None, learner=None, step_cap: int | None = None,
-                 relabel_fraction: float = 0.0, _target_: str | None = None):
+                 relabel_fraction: float = 0.0, success_fraction: float = 0.0, _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
         if network.head_init not in HEAD_INITS:
@@ -122,9 +123,15 @@ class DAQNAgent:
         if relabel_fraction:  # the relabeler rejects a fraction outside [0, 1]
             self.relabel = OptionRelabeler(lambda: self.planner.model, lambda: self.qnet.num_heads,
                                            relabel_fraction, learner.gamma, seed=seed)
+        self.tags_l1_states = bool(relabel_fraction or success_fraction)
         self.replay = make_replay(env, replay, learner.gamma, self.device, seed,
-                                  extra_keys=RELABEL_KEYS if self.relabel else ())
-        self.learner = make_learner(q, learner, optim, batch_transform=self.relabel)
+                                  extra_keys=RELABEL_KEYS if self.tags_l1_states else ())
+        self.success = None
+        if success_fraction:  # rejects a fraction outside [0, 1]
+            self.success = SuccessReplay(self.replay, lambda: self.planner.model, lambda: self.qnet.num_heads,
+                                         success_fraction, learner.gamma, seed=seed + 1)
+        transforms = [t for t in (self.relabel, self.success) if t is not None]
+        self.learner = make_learner(q, learner, optim, batch_transform=_chain(transforms) if transforms else None)
         self.heads = HeadAllocator(self.planner, self.qnet, self.learner if network.head_init == "sibling" else None)
         self.policy = _Sequence(self.heads, greedy)
         eval_heads = HeadAllocator(self.planner, self.qnet)
@@ -141,7 +148,7 @@ class DAQNAgent:
         self._epsilons.append(float(batch.get("epsilon").float().mean()))
         if self.learner is None:
             return []
-        if self.relabel is not None:
+        if self.tags_l1_states:
             tag_l1_states(batch, self.planner.model)
         self.replay.extend(batch)
         out = self.learner.step(self.replay, batch.numel())
@@ -193,6 +200,8 @@ class DAQNAgent:
                 state["replay"] = self.replay.state_dict()
             if self.relabel is not None:
                 state["relabel_rng"] = self.relabel.rng.bit_generator.state
+            if self.success is not None:
+                state["success_replay"] = self.success.state_dict()
             state["head_copies"] = dict(self.heads.copied)
         return state
 
@@ -204,7 +213,21 @@ class DAQNAgent:
                 self.replay.load_state_dict(state["replay"])
             if self.relabel is not None and "relabel_rng" in state:
                 self.relabel.rng.bit_generator.state = state["relabel_rng"]
+            if self.success is not None and "success_replay" in state:
+                self.success.load_state_dict(state["success_replay"])
             self.heads.copied = dict(state.get("head_copies", {}))  # older checkpoints: none kept
+
+
+def _chain(transforms: list):
+    """One batch transform applying ``transforms`` in order (relabelling, then success replay)."""
+    if len(transforms) == 1:
+        return transforms[0]
+
+    def apply(batch):
+        for transform in transforms:
+            batch = transform(batch)
+        return batch
+    return apply
 
 
 class _Sequence(TensorDictModuleBase):

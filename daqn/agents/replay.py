@@ -399,6 +399,20 @@ class OptionReplayBuffer:
         meta.set("index", index)
         return meta
 
+    def rows(self, index: torch.Tensor) -> TensorDict:
+        """The stored transitions at storage rows ``index`` (as :meth:`sample` gives them), less
+        those whose frames have since been overwritten."""
+        index = torch.as_tensor(index, dtype=torch.int64).reshape(-1)
+        meta = self._rb.storage[index]
+        meta.set("index", index)
+        chains = self._chains(meta)
+        intact = self._frames.valid(chains)
+        return self._assemble(meta[intact], chains[intact])
+
+    def column(self, name: str) -> torch.Tensor:
+        """Stored column ``name`` (flat storage name, e.g. ``"run_end_l1_state"``) of the committed rows."""
+        return torch.as_tensor(self._rb.storage._storage[name][: len(self)])
+
     def _sample_intact(self, bs: int) -> tuple[TensorDictBase, torch.Tensor]:
         stored = self._rb.storage[: len(self)]
         chains = self._chains(stored)
@@ -449,7 +463,7 @@ class OptionReplayBuffer:
         n = len(self)
         if n == 0:
             return torch.zeros(0, dtype=torch.int64)
-        return torch.unique(torch.as_tensor(self._rb.storage._storage["option"][:n]).long())
+        return torch.unique(self.column("option").long())
 
     def nbytes(self) -> int:
         """Bytes of all storage tensors (frame ring + transition metadata)."""

@@ -1,0 +1,102 @@
+"""SuccessReplay: a share of each batch from runs that reached an option's goal, balanced over options.
+
+A real DAQN loop on Toy MR (its sectors give options within a few hundred frames) fills the
+replay; every replaced row is checked against the rule: its run started in the option's start
+state and ended in that option's goal, its reward is 1 exactly at the run's last step and its
+Monte-Carlo return is gamma ** steps_left.
+"""
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import torch
+
+from daqn.agents.relabel import tag_l1_states
+from daqn.agents.success_replay import SuccessReplay
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli import build_agent  # noqa: E402
+
+
+def run_loop(*overrides, batches=15):
+    torch.manual_seed(0)
+    _, env, _, agent = build_agent("env=toy_mr", "agent.learner.learning_starts=300", *overrides)
+    collector = agent.make_collector(env, 100, 100 * batches)
+    for batch in collector:
+        agent.observe(batch)
+    return agent
+
+
+def check_rows(agent, out, replaced):
+    model, gamma = agent.planner.model, agent.replay.gamma
+    for i in range(replaced):
+        head = int(out["option"][i])
+        s, e = int(out["l1_state"][i]), int(out["run_end", "l1_state"][i])
+        assert head >= 1 and model.goal_of(s, head - 1) == model.state_attrs[e]
+        last = int(out["next", "l1_state"][i]) == e
+        assert float(out["next", "option_reward"][i]) == float(last)
+        assert float(out["mc_return"][i]) == pytest.approx(gamma ** int(out["run_steps_left"][i]))
+
+
+@pytest.fixture(scope="module")
+def agent():
+    return run_loop("agent.success_fraction=0.25")
+
+
+def test_the_loop_trains_on_successful_runs(agent):
+    assert agent.planner.model.num_options >= 2
+    assert agent.learner.num_updates > 0 and agent.success.drawn > 0
+    assert agent.success.drawn <= 8 * agent.learner.num_updates  # round(0.25 * 32) per update at most
+
+
+def test_every_replaced_row_is_a_step_of_a_run_that_reached_its_options_goal(agent):
+    success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
+                            fraction=1.0, gamma=agent.replay.gamma, seed=3)
+    out = success(agent.replay.sample(256))
+    assert success.drawn > 200  # all 256 but rows whose frames were overwritten
+    check_rows(agent, out, success.drawn)
+
+
+def test_draws_are_balanced_over_the_options_not_over_rows(agent):
+    success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
+                            fraction=1.0, gamma=0.99, seed=4)
+    success.rebuild()
+    rows_per_option = Counter()
+    for option, rows, _, _ in success._groups:
+        rows_per_option[option] += rows.numel()
+    assert len(rows_per_option) >= 2
+    drawn = Counter()
+    for _ in range(20):
+        drawn.update(success(agent.replay.sample(200))["option"].tolist())
+    heads = {o + 1 for o in rows_per_option}
+    assert set(drawn) == heads
+    groups = Counter(o + 1 for o, _, _, _ in success._groups)  # an option is drawn per start state it has
+    total = sum(drawn.values())
+    for head, count in drawn.items():
+        assert count / total == pytest.approx(groups[head] / len(success._groups), abs=0.05)
+    # uniform draws would follow the rows, which are far from even
+    assert max(rows_per_option.values()) > 3 * min(rows_per_option.values())
+
+
+def test_rows_overwritten_since_the_rebuild_are_not_replayed():
+    agent = run_loop("agent.success_fraction=1.0", "agent.replay.capacity=600", batches=8)
+    success = agent.success
+    success.rebuild()
+    stale = [(o, rows.clone(), s, e) for o, rows, s, e in success._groups]
+    collector = agent.make_collector(agent.collector.env, 100, 600)
+    for batch in collector:  # overwrite the whole small buffer, without the updates that rebuild
+        agent.replay.extend(tag_l1_states(batch, agent.planner.model))
+    success._groups, success._calls = stale, 1  # no rebuild at the next call
+    before = success.drawn
+    out = success(agent.replay.sample(32))
+    check_rows(agent, out, success.drawn - before)
+
+
+def test_bad_arguments_are_refused(agent):
+    with pytest.raises(ValueError, match="fraction"):
+        SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, fraction=1.5)
+    with pytest.raises(ValueError, match="rebuild_every"):
+        SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, rebuild_every=0)
