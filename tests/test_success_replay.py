@@ -100,3 +100,12 @@ def test_bad_arguments_are_refused(agent):
         SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, fraction=1.5)
     with pytest.raises(ValueError, match="rebuild_every"):
         SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, rebuild_every=0)
+
+
+def test_a_checkpoint_keeps_the_draws_and_the_index_is_rebuilt_on_load(agent):
+    state = agent.state_dict()
+    _, env, _, resumed = build_agent("env=toy_mr", "agent.learner.learning_starts=300", "agent.success_fraction=0.25")
+    resumed.load_state_dict(state)
+    assert torch.equal(resumed.success.generator.get_state(), agent.success.generator.get_state())
+    assert resumed.success._calls == 0 and not resumed.success._groups  # rebuilt at its first batch
+    env.close()
