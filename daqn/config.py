@@ -118,8 +118,8 @@ class DAQNAgentConfig:
     # share of each L0 batch replayed for another option of the same abstract state
     # (daqn/agents/relabel.py); 0 = the paper (each head learns from its own runs)
     relabel_fraction: float = 0.0
-    # share of each L0 batch drawn from runs that reached a known option's goal, an option at a
-    # time (daqn/agents/success_replay.py); 0 = the paper
+    # share of each L0 batch drawn from runs that reached a known option's goal, one (start state,
+    # goal) pair at a time (daqn/agents/success_replay.py); 0 = the paper
     success_fraction: float = 0.0
 
 

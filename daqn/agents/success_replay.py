@@ -8,8 +8,9 @@ explore run that discovered it, sit among a million uniformly replayed transitio
 hundred heads: its head almost never sees a reward. Every run from abstract state z that ended
 in state g is a successful run of the option z -> g, whichever head ran it (explore runs
 included; the reward and Monte-Carlo return are recomputed for that option, as in
-:mod:`daqn.agents.relabel`). Drawing a share of each batch from such runs, an option at a time,
-gives every known option's head its successes, however rare.
+:mod:`daqn.agents.relabel`). Drawing a share of each batch from such runs, a (start state,
+goal) pair at a time rather than a row at a time, gives every known option's head its
+successes, however rare (an option that applies in several states is drawn once per state).
 
 The index (storage rows grouped by the option their run achieved) is rebuilt every
 ``rebuild_every`` calls from the replay's ``l1_state`` / ``run_end_l1_state`` columns (the
@@ -95,7 +96,7 @@ class SuccessReplay:
         k = int(round(self.fraction * batch.shape[0]))
         if not groups or k == 0:
             return batch
-        # an option uniformly, then one of the runs' rows (a pair's rows when an option has several start states)
+        # a (start state, goal) pair of a known option uniformly, then a step of one of its runs
         which = torch.randint(len(groups), (k,), generator=self.generator).tolist()
         index = torch.tensor([int(groups[w][1][torch.randint(groups[w][1].numel(), (1,), generator=self.generator)])
                               for w in which])
