@@ -123,7 +123,7 @@ class SuccessReplay:
         return batch
 
     def state_dict(self) -> dict:
-        return {"generator": self.generator.get_state(), "calls": self._calls}
+        return {"generator": self.generator.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.generator.set_state(state["generator"])
