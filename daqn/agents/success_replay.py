@@ -73,13 +73,14 @@ class SuccessReplay:
         moved = ((start >= 0) & (end >= 0) & (start != end)).nonzero().squeeze(-1)
         if moved.numel() == 0:
             return
-        pair = start[moved] * max(model.num_states, 1) + end[moved]
+        width = model.num_states  # > every stored index: states are never removed
+        pair = start[moved] * width + end[moved]
         pairs, inverse = torch.unique(pair, return_inverse=True)
         order = torch.argsort(inverse, stable=True)
         counts = torch.bincount(inverse, minlength=pairs.numel())
         bounds = (torch.cumsum(counts, 0) - counts).tolist()
         for p, first, count in zip(pairs.tolist(), bounds, counts.tolist()):
-            s, e = divmod(p, max(model.num_states, 1))
+            s, e = divmod(p, width)
             goal = model.state_attrs[e]
             option = next((o for o in model.applicable_options(s) if model.goal_of(s, o) == goal), None)
             if option is not None:
