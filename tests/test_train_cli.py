@@ -85,13 +85,16 @@ def test_head_audit_rolls_every_known_head_out_from_every_start_cell(finished_ru
     for option in audit["options"]:
         assert option["cells"] == sum(option["outcomes"].values()) > 0  # Four Rooms: every room has floor
         assert set(option["outcomes"]) <= {"goal", "other", "died", "timeout"}
-        assert option["greedy_success"] == option["outcomes"].get("goal", 0) / option["cells"]
-    rates = [o["greedy_success"] for o in audit["options"]]
-    assert audit["mean_greedy_success"] == pytest.approx(sum(rates) / len(rates))
+        assert option["success"] == option["outcomes"].get("goal", 0) / option["cells"]
+    rates = [o["success"] for o in audit["options"]]
+    assert audit["mean_success"] == pytest.approx(sum(rates) / len(rates))
     assert rates == sorted(rates)  # weakest first
     missing = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir / "nope")], cwd=REPO,
                             env=ENV, capture_output=True, text=True, timeout=300)
     assert missing.returncode != 0 and "no checkpoint" in missing.stderr
+    bad = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir), "--epsilon", "2"], cwd=REPO,
+                         env=ENV, capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--epsilon" in bad.stderr
 
 
 def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):

@@ -1,4 +1,4 @@
-"""Greedy audit of a grid-world run's L0 heads: each known option tried from every cell of its states.
+"""Audit of a grid-world run's L0 heads: each known option tried from every cell of its states.
 
 Why: an option's success rate (what sets its epsilon and what the planner trusts) comes from the
 evaluation runs it happened to get, from the cells where those runs started. Rolling the greedy
@@ -6,9 +6,10 @@ head out from every floor cell of every state where the option applies shows whe
 not learnt (results.md, Toy MR: heads that walk into a wall where their runs rarely start).
 
 ``python -m daqn.agents.head_audit RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object:
-``mean_greedy_success`` over the audited options and, per option, the share of start cells from
-which the greedy head reached the goal and how the other rollouts ended (``other`` abstract
-state, ``died``, ``timeout``). Grid worlds only: it sets true states with ``set_state``.
+``mean_success`` over the audited options and, per option, the share of start cells from
+which the head (greedy, or at ``--epsilon``) reached the goal, the mean steps it took, and how
+the other rollouts ended (``other`` abstract state, ``died``, ``timeout``). Grid worlds only: it
+sets true states with ``set_state``.
 """
 from __future__ import annotations
 
@@ -42,28 +43,41 @@ def start_cells(grid_env, projection, abstract) -> list:
     return out
 
 
-def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps: int) -> str:
-    """Greedy run of ``head`` from ``state``: 'goal', 'other', 'died' or 'timeout'."""
+def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps: int,
+            epsilon: float = 0.0, rng: np.random.Generator | None = None) -> tuple[str, int]:
+    """Run of ``head`` from ``state`` (a random action with probability ``epsilon``, else greedy).
+
+    Returns how it ended ('goal', 'other', 'died' or 'timeout') and the steps it took.
+    """
+    rng = np.random.default_rng() if rng is None else rng
     grid_env.set_state(state)
     start = tuple(int(v) for v in projection.abstract_of(grid_env.current_info()))
     option = torch.tensor([head])
-    for _ in range(max_steps):
+    for step in range(1, max_steps + 1):
         obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
         with torch.no_grad():
-            action = int(qnet(obs, option).argmax(-1))
+            q = qnet(obs, option)
+        action = int(rng.integers(q.shape[-1])) if epsilon and rng.random() < epsilon else int(q.argmax(-1))
         _, _, terminated, _, info = grid_env.step(action)
         now = tuple(int(v) for v in projection.abstract_of(info))
         if now == goal:
-            return "goal"
+            return "goal", step
         if terminated:
-            return "died"
+            return "died", step
         if now != start:
-            return "other"
-    return "timeout"
+            return "other", step
+    return "timeout", max_steps
 
 
-def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100) -> dict:
-    """Greedy success of every option with at least ``min_tries`` tries, from every start cell."""
+def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon: float = 0.0,
+                seed: int = 0) -> dict:
+    """Success of every option with at least ``min_tries`` tries, from every start cell.
+
+    ``epsilon=0`` is the strict greedy audit; the evaluation runs that set success rates act at
+    the planner's ``min_epsilon`` for up to the 500-step option budget, which frees a head that
+    greedily bumps into a wall for ever (``--epsilon 0.01 --max-steps 500`` audits that way).
+    """
+    rng = np.random.default_rng(seed)
     grid_env = gym_envs_of(env)[0]
     projection = env.projection
     model = agent.planner.model
@@ -76,34 +90,42 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100) -> dict:
         for o in range(model.num_options):
             if model.tries[o] < min_tries or o + 1 >= qnet.num_heads:
                 continue
-            outcomes = Counter()
+            outcomes, goal_steps = Counter(), []
             for s in (model.pair_state[p] for p in model.option_pairs[o]):  # the states it applies in
                 if s not in cells_of:
                     cells_of[s] = start_cells(grid_env, projection, model.state_attrs[s])
                 goal = model.goal_of(s, o)
                 for state in cells_of[s]:
-                    outcomes[rollout(grid_env, projection, qnet, o + 1, state, goal, max_steps)] += 1
+                    end, steps = rollout(grid_env, projection, qnet, o + 1, state, goal, max_steps, epsilon, rng)
+                    outcomes[end] += 1
+                    if end == "goal":
+                        goal_steps.append(steps)
             n = sum(outcomes.values())
             per_option.append({
                 "option": o, "diff": [list(t) for t in model.option_diff[o]], "tries": int(model.tries[o]),
                 "success_rate": model.success_rate(o), "cells": n,
-                "greedy_success": outcomes["goal"] / n if n else None, "outcomes": dict(outcomes),
+                "success": outcomes["goal"] / n if n else None, "outcomes": dict(outcomes),
+                "goal_steps_mean": float(np.mean(goal_steps)) if goal_steps else None,
             })
     finally:
         qnet.train(was_training)
-    rated = [p["greedy_success"] for p in per_option if p["greedy_success"] is not None]
-    return {"options_audited": len(per_option),
-            "mean_greedy_success": float(np.mean(rated)) if rated else None,
-            "options": sorted(per_option, key=lambda p: (p["greedy_success"] is None, p["greedy_success"]))}
+    rated = [p["success"] for p in per_option if p["success"] is not None]
+    return {"epsilon": epsilon, "max_steps": max_steps, "options_audited": len(per_option),
+            "mean_success": float(np.mean(rated)) if rated else None,
+            "options": sorted(per_option, key=lambda p: (p["success"] is None, p["success"]))}
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("path", help="a run directory or its checkpoint.pt")
     parser.add_argument("--min-tries", type=int, default=100, help="audit options tried at least this often")
-    parser.add_argument("--max-steps", type=int, default=100, help="steps per greedy rollout")
+    parser.add_argument("--max-steps", type=int, default=100, help="steps per rollout")
+    parser.add_argument("--epsilon", type=float, default=0.0,
+                        help="random-action probability (0 = greedy; evaluation runs use the planner's min_epsilon)")
     parser.add_argument("--max-listed", type=int, default=20, help="options listed at most (weakest first)")
     args = parser.parse_args(argv)
+    if not 0.0 <= args.epsilon <= 1.0 or args.max_steps < 1:
+        parser.error(f"need 0 <= --epsilon <= 1 and --max-steps >= 1 (got {args.epsilon}, {args.max_steps})")
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
@@ -122,7 +144,7 @@ def main(argv=None) -> dict:
                             _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
         ckpt["agent"].pop("replay", None)
         agent.load_state_dict(ckpt["agent"])
-        report = audit_heads(agent, env, args.min_tries, args.max_steps)
+        report = audit_heads(agent, env, args.min_tries, args.max_steps, args.epsilon)
     finally:
         env.close()
     report = {"checkpoint": str(path), "frames": ckpt.get("frames"), **report}
