@@ -64,6 +64,9 @@ class PlannerConfig:
     # who shares a state's N_explore explore runs: "state" (its own, the paper) or "local" (states
     # that differ only in objects of other locations, daqn/planner/explore_scope.py)
     explore_scope: str = "state"
+    # runs of a known option from a state for which an outcome into a never-seen state keeps the
+    # R-Max value (daqn/planner/value_iteration.py); 0 = never, the paper
+    novel_tries: int = 0
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

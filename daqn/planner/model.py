@@ -146,6 +146,7 @@ class FactoredModel:
         self.pair_state: list[int] = []
         self.pair_option: list[int] = []
         self.state_pairs: list[list[int]] = []
+        self.pair_tries = GrowArray(np.int64)  # runs of the option started in the pair's state
         self.entry_pair: list[int] = []
         self.entry_outcome: list[int] = []
         self.entry_next: list[int] = []
@@ -257,6 +258,13 @@ class FactoredModel:
     def applicable_options(self, state_idx: int) -> list[int]:
         return [self.pair_option[p] for p in self.state_pairs[state_idx]]
 
+    def pair_of(self, state_idx: int, option: int) -> int:
+        """Index of the (state, option) pair; ``KeyError`` where the option does not apply."""
+        for p in self.state_pairs[state_idx]:
+            if self.pair_option[p] == option:
+                return p
+        raise KeyError(f"FactoredModel.pair_of: option {option} does not apply at state {state_idx}")
+
     def goal_of(self, state_idx: int, option: int) -> tuple:
         return apply_diff(self.state_attrs[state_idx], self.option_diff[option])
 
@@ -284,6 +292,7 @@ class FactoredModel:
         self.pair_option.append(option)
         self.state_pairs[state_idx].append(p)
         self.option_pairs[option].append(p)
+        self.pair_tries.append(0)
         for out in self.option_outcomes[option].values():
             self._add_entry(p, out)
 
@@ -380,6 +389,9 @@ class FactoredModel:
             ],
             "transitions": {k: {"count": v["count"], "options": sorted(v["options"])}
                             for k, v in self.transitions.items()},
+            # keyed by (state, option): replaying states then options orders pairs differently
+            "pair_tries": {(s, o): int(n) for s, o, n in zip(self.pair_state, self.pair_option, self.pair_tries)
+                           if n},
         }
 
     @classmethod
@@ -402,4 +414,6 @@ class FactoredModel:
             m.outcome_terminal[out] = term
         m.transitions = {tuple(k): {"count": v["count"], "options": set(v["options"])}
                          for k, v in sd["transitions"].items()}
+        for (state, option), n in sd.get("pair_tries", {}).items():  # older checkpoints: none kept
+            m.pair_tries[m.pair_of(state, option)] = n
         return m

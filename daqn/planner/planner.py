@@ -78,13 +78,16 @@ class RMaxPlanner:
             would walk known, safe moves until the episode's step limit. There it explores
             instead (a random run that ends the episode sooner or finds something new). And
             once nothing is left to try anywhere, every budget grows by N_explore.
+        novel_tries: runs of a known option from a state for which an outcome leading to a state
+            never seen keeps the R-Max value (0 = never, the paper; see :class:`ValueIteration`).
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state"):
+                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
+                 novel_tries: int = 0):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -98,7 +101,7 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success, explore_scope=explore_scope)
+                           weak_success=weak_success, explore_scope=explore_scope, novel_tries=novel_tries)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
@@ -116,7 +119,7 @@ class RMaxPlanner:
             location = self.joint[0]
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=location)
+                                 explore_location=location, novel_tries=novel_tries)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
@@ -289,6 +292,7 @@ class RMaxPlanner:
             self.model.explore_count[choice.start_index] += 1
         else:
             success = self.model.record_outcome(choice.option, diff, reward, terminal, choice.evaluation)
+            self.model.pair_tries[self.model.pair_of(choice.start_index, choice.option)] += 1
         if diff:
             self._discover(diff, choice.start_predicates)
         self.model.record_transition(choice.start_index, end, choice.option)
