@@ -130,16 +130,24 @@ def test_vectorised_vi_equals_reference(optimistic):
     np.testing.assert_allclose(V2, V, atol=1e-8)
 
 
-def test_a_pooled_outcome_into_a_state_never_seen_is_not_optimistic():
-    # attributes (room, sector): "sector 1 -> 3" succeeds in room 1 (which has a sector 3) and is
-    # known after m tries; room 0 has no sector 3, so from (0, 1) the option can only fail.
+def pooled_sector_model():
+    """Attributes (room, sector): "sector 1 -> 3" succeeds in half its 10 runs in room 1 (which has
+    a sector 3); from (0, 1) the pooled option predicts (0, 3), never seen. Every explore option
+    is retired. Returns ``(model, option, here, there, goal)``."""
     m = FactoredModel(2, 0)
     here, there, goal = m.add_state([0, 1], []), m.add_state([1, 1], []), m.add_state([1, 3], [])
     o = m.add_option(((1, 1, 3),), [])
     for k in range(10):
         m.record_outcome(o, ((1, 1, 3),) if k % 2 else (), 0.0, False)
     for s in (here, there, goal):
-        m.explore_count[s] = 5  # every explore option retired
+        m.explore_count[s] = 5
+        m.alive[s] = True
+    return m, o, here, there, goal
+
+
+def test_a_pooled_outcome_into_a_state_never_seen_is_not_optimistic():
+    # room 0 has no sector 3, so from (0, 1) the option can only fail
+    m, o, here, there, goal = pooled_sector_model()
     vi = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000)
     V, Q, _ = vi.solve(m, None, optimistic=True)
     # (0, 3) was never seen: the success outcome counts as staying put, so V(0, 1) has no
@@ -205,15 +213,7 @@ def test_weak_option_settings_reach_the_planner_and_its_checkpoint_config():
 
 
 def test_a_novel_target_is_worth_rmax_for_its_first_novel_tries():
-    # the setting above: from (0, 1) the pooled "sector 1 -> 3" predicts (0, 3), never seen
-    m = FactoredModel(2, 0)
-    here, there, goal = m.add_state([0, 1], []), m.add_state([1, 1], []), m.add_state([1, 3], [])
-    o = m.add_option(((1, 1, 3),), [])
-    for k in range(10):
-        m.record_outcome(o, ((1, 1, 3),) if k % 2 else (), 0.0, False)
-    for s in (here, there, goal):
-        m.explore_count[s] = 5
-        m.alive[s] = True
+    m, o, here, there, goal = pooled_sector_model()
     vi = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000, novel_tries=2)
     V, _, _ = vi.solve(m, None, optimistic=True)
     # half the runs reach the unseen (0, 3), worth vmax; the other half stay put
