@@ -19,6 +19,8 @@ eval:
   every_frames: 25000
   frames: 5000
   epsilon: 0.01
+  # true: each evaluation is run again with a greedy L0 (epsilon 0), logged as eval_reward_greedy
+  greedy: false
 
 checkpoint:
   every_frames: 50000

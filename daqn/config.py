@@ -162,6 +162,9 @@ class EvalConfig:
     every_frames: int = 1_000_000
     frames: int = 500_000
     epsilon: float = 0.01
+    # also evaluate with a greedy L0 (epsilon 0) for as many frames, logged as eval_reward_greedy:
+    # in single-life grid worlds a random step next to a trap ends the episode
+    greedy: bool = False
 
 
 @dataclass

@@ -26,7 +26,8 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 DEFAULT_METRICS = ("eval_reward", "rooms_discovered")
-METRIC_TITLES = {"eval_reward": "Evaluation reward", "rooms_discovered": "Rooms discovered"}
+METRIC_TITLES = {"eval_reward": "Evaluation reward", "rooms_discovered": "Rooms discovered",
+                 "eval_reward_greedy": "Evaluation reward, greedy L0"}
 # The paper's colours: DAQN blue, Double DQN green, IM orange.
 AGENT_COLORS = {"daqn": "tab:blue", "ddqn": "tab:green", "double_dqn": "tab:green", "dqn": "tab:green",
                 "im": "tab:orange", "intrinsic": "tab:orange", "pseudocount": "tab:orange"}

@@ -29,7 +29,8 @@ from daqn.planner.planner import HeadCapacityError
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 # the planner's exploration state last: what a dashboard needs to tell a stuck run from a slow one
-METRIC_COLUMNS = [*DEFAULT_COLUMNS, "explore_options_left", "stranded_runs", "explore_rounds"]
+METRIC_COLUMNS = [*DEFAULT_COLUMNS, "explore_options_left", "stranded_runs", "explore_rounds", "eval_reward_greedy"]
+EVAL_SEED_OFFSET = 1_000_003  # the evaluation env's seed is the run's seed plus this
 register_configs()
 
 
@@ -62,7 +63,7 @@ def build_envs(cfg: DictConfig):
     if cfg.collector.num_envs > 1:
         extra = {"num_envs": cfg.collector.num_envs, "parallel": cfg.collector.parallel}
     env = instantiate(cfg.env, seed=cfg.seed, _recursive_=False, **extra)
-    eval_env = instantiate(cfg.env, seed=cfg.seed + 1_000_003, _recursive_=False)
+    eval_env = instantiate(cfg.env, seed=cfg.seed + EVAL_SEED_OFFSET, _recursive_=False)
     return env, eval_env
 
 
@@ -164,6 +165,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                     eval_reward = agent.evaluate(eval_env, max(cfg.eval.frames // frames_per_step, 1),
                                                  cfg.eval.epsilon)
                     row["eval_reward"] = eval_reward
+                    if cfg.eval.greedy and cfg.eval.epsilon > 0:
+                        row["eval_reward_greedy"] = agent.evaluate(
+                            eval_env, max(cfg.eval.frames // frames_per_step, 1), 0.0)
                     if cfg.logger.video:
                         record_video(agent, cfg, logger, frames)
                     next_eval = next_multiple(frames, cfg.eval.every_frames)

@@ -66,6 +66,31 @@ def test_explore_under_oracle_is_random():
     assert len(actions) == 4 and oracle.searches == 0
 
 
+def test_oracle_epsilon_replaces_plan_steps_by_random_ones():
+    env = factory.make_env("four_rooms", seed=0, step_cap=100)
+    td = env.reset()
+    td.set("option_start", td["abstract"].clone())
+    td.set("option_goal", torch.tensor([0, 0, 0, 0]))  # the room next door: a plan exists
+    planned = int(OracleL0(env, seed=0)(td)["action"])
+    assert {int(OracleL0(env, seed=0, epsilon=0.0)(td)["action"]) for _ in range(20)} == {planned}
+    noisy = OracleL0(env, seed=0, epsilon=1.0)
+    assert len({int(noisy(td)["action"]) for _ in range(40)}) == 4
+    with pytest.raises(ValueError, match="epsilon"):
+        OracleL0(env, epsilon=1.5)
+
+
+def test_oracle_agent_is_evaluated_at_the_asked_epsilon():
+    """eval.epsilon reaches the oracle too: random steps spoil options a greedy oracle finishes."""
+    _, env, eval_env, agent = build_agent("agent.l0=oracle", "agent.name=daqn_oracle", "agent.planner.m=1")
+    for _, batch in zip(range(20), agent.make_collector(env, 100, 2000)):
+        agent.observe(batch)
+    greedy, noisy = {}, {}
+    agent.evaluate(eval_env, 1500, epsilon=0.0, report=greedy)
+    agent.evaluate(eval_env, 1500, epsilon=1.0, report=noisy)
+    rate = {k: r["option_successes"] / max(r["option_runs"], 1) for k, r in (("greedy", greedy), ("noisy", noisy))}
+    assert greedy["option_runs"] >= 20 and rate["greedy"] >= 0.95 and rate["noisy"] < 0.8, rate
+
+
 def test_planner_with_oracle_skills_succeeds():
     env = factory.make_env("four_rooms", seed=0, step_cap=500)
     oracle = OracleL0(env, seed=0)

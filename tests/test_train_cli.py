@@ -24,7 +24,7 @@ def finished_run(tmp_path_factory):
     """One short run logging to every backend at once (the run the tests below inspect)."""
     run_dir = tmp_path_factory.mktemp("cli") / "run"
     proc = daqn_train(*SMALL, "logger.backends=[csv,tensorboard,wandb]", "logger.video=true",
-                      "logger.video_frames=40", f"hydra.run.dir={run_dir}")
+                      "logger.video_frames=40", "eval.greedy=true", f"hydra.run.dir={run_dir}")
     return run_dir, proc
 
 
@@ -38,6 +38,8 @@ def test_run_writes_metrics_checkpoint_and_graph(finished_run):
         assert all(r[column] != "" for r in rows), column
     assert int(rows[-1]["explore_rounds"]) >= 1
     assert any(r["eval_reward"] != "" for r in rows) and any(r["eval_reward"] == "" for r in rows)
+    # eval.greedy=true: every evaluation also ran with a greedy L0, and only evaluations did
+    assert [r["eval_reward_greedy"] != "" for r in rows] == [r["eval_reward"] != "" for r in rows]
     assert any(r["loss"] != "" for r in rows)
     assert int(rows[-1]["l1_states"]) >= 1 and int(rows[-1]["rooms_discovered"]) >= 1
     assert (run_dir / "checkpoint.pt").stat().st_size > 0
@@ -95,6 +97,34 @@ def test_head_audit_rolls_every_known_head_out_from_every_start_cell(finished_ru
     bad = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir), "--epsilon", "2"], cwd=REPO,
                          env=ENV, capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "--epsilon" in bad.stderr
+
+
+def evaluate_cli(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "daqn.evaluate", *map(str, args)], cwd=REPO, env=ENV,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_evaluate_replays_a_checkpoint_under_the_asked_protocol(finished_run):
+    """``python -m daqn.evaluate RUN_DIR``: episodes counted, repeatable per seed, bad input named."""
+    run_dir, _ = finished_run
+    first = evaluate_cli(run_dir, "--epsilon", "0", "--frames", "400", "--seed", "7")
+    assert first.returncode == 0, first.stderr[-2000:]
+    report = json.loads(first.stdout.strip().splitlines()[-1])
+    assert report["frames_trained"] == load(run_dir / "checkpoint.pt")["frames"]
+    assert (report["epsilon"], report["eval_frames"], report["eval_seed"]) == (0.0, 400, 7)
+    assert report["episodes"] == sum(report["returns"].values())
+    if report["episodes"]:
+        mean = sum(float(r) * n for r, n in report["returns"].items()) / report["episodes"]
+        assert report["mean_return"] == pytest.approx(mean)
+    assert 0 <= report["option_successes"] <= report["option_runs"]
+    again = json.loads(evaluate_cli(run_dir, "--epsilon", "0", "--frames", "400", "--seed", "7")
+                       .stdout.strip().splitlines()[-1])
+    assert again == report  # the same checkpoint, seed and protocol: the same evaluation
+    for bad, named in ((["--epsilon", "1.5"], "--epsilon"), (["--frames", "0"], "--frames")):
+        proc = evaluate_cli(run_dir, *bad)
+        assert proc.returncode != 0 and named in proc.stderr
+    missing = evaluate_cli(run_dir / "nope")
+    assert missing.returncode != 0 and "no checkpoint" in missing.stderr
 
 
 def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):

@@ -115,13 +115,16 @@ class DDQNAgent:
         out = self.learner.step(self.replay, batch.numel())
         return [out["loss"]] if out else []
 
-    def evaluate(self, env, frames: int, epsilon: float | None = None, on_step=None) -> float:
+    def evaluate(self, env, frames: int, epsilon: float | None = None, on_step=None,
+                 report: dict | None = None) -> float:
+        """Mean episode return over ``frames`` frames at ``epsilon``; ``report`` receives the
+        finished episodes' ``"returns"``."""
         self.schedule.fixed = self.eval_epsilon if epsilon is None else epsilon
         policy = self.policy if on_step is None else TensorDictSequential(StepHook(on_step), self.policy)
         try:
             collector = Collector(env, policy, frames_per_batch=min(frames, 1000), total_frames=frames,
                                   auto_register_policy_transforms=False)
-            result = mean_eval_return(collector)
+            result = mean_eval_return(collector, report)
             collector.shutdown()
         finally:
             self.schedule.fixed = None

@@ -116,14 +116,21 @@ def finished_returns(batch: TensorDictBase, running: torch.Tensor) -> list[float
     return out
 
 
-def mean_eval_return(batches: Iterable[TensorDictBase]) -> float:
-    """Mean return over finished evaluation episodes (the unfinished one counts when none finished)."""
+def mean_eval_return(batches: Iterable[TensorDictBase], report: dict | None = None) -> float:
+    """Mean return over finished evaluation episodes (the unfinished one counts when none finished).
+
+    ``report``, when given, receives ``"returns"``: the finished episodes' returns, in order.
+    Torch's generators are restored afterwards: the evaluation's random actions do not shift the
+    training's, so a run does not depend on how often, or how many ways, it is evaluated.
+    """
     running, returns = None, []
-    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad(), torch.random.fork_rng():
         for batch in batches:
             if running is None:
                 running = torch.zeros(batch.shape[0] if batch.ndim > 1 else 1, dtype=torch.float64)
             returns += finished_returns(batch, running)
+    if report is not None:
+        report["returns"] = list(returns)
     if returns:
         return float(sum(returns) / len(returns))
     return float(running.mean()) if running is not None else 0.0

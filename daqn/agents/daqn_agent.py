@@ -155,17 +155,21 @@ class DAQNAgent:
         out = self.learner.step(self.replay, batch.numel())
         return [out["loss"]] if out else []
 
-    def evaluate(self, env, frames: int, epsilon: float = 0.01, on_step=None) -> float:
-        """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``.
+    def evaluate(self, env, frames: int, epsilon: float = 0.01, on_step=None, report: dict | None = None) -> float:
+        """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``
+        (the learned heads and the oracle alike; 0 is a greedy L0).
 
         The planner is left exactly as it was (model, explore counts, RNG): evaluation frames are
         not training frames, so nothing seen in them may feed the L1 model, and training does not
         depend on how often it is evaluated. ``on_step(tensordict)`` is called before every
-        action (video recording).
+        action (video recording). ``report``, when given, receives the finished episodes'
+        ``"returns"`` and the evaluation's ``"option_runs"`` and ``"option_successes"``.
         """
+        policy = self.eval_policy_for(env)
         if self.learner is not None:
             self._eval_epsilon.epsilon = epsilon
-        policy = self.eval_policy_for(env)
+        else:
+            policy.epsilon = epsilon
         if on_step is not None:
             policy = _Sequence(StepHook(on_step), policy)
         collector = PlannerCollector(env, policy, self.planner,
@@ -173,7 +177,10 @@ class DAQNAgent:
                                      step_cap=self.step_cap, evaluate=True)
         before = self.planner.state_dict()  # a snapshot: fresh lists, arrays and dicts
         try:
-            return mean_eval_return(collector)
+            mean = mean_eval_return(collector, report)
+            if report is not None:
+                report.update(option_runs=collector.option_runs, option_successes=collector.option_successes)
+            return mean
         finally:
             self.planner.load_state_dict(before)
 

@@ -130,6 +130,7 @@ def main(argv=None) -> dict:
     from omegaconf import OmegaConf
 
     from daqn.checkpoint import load_run
+    from daqn.evaluate import agent_from_checkpoint
 
     try:
         path, ckpt = load_run(args.path)
@@ -140,11 +141,7 @@ def main(argv=None) -> dict:
         parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")
     env = instantiate(cfg.env, seed=0, _recursive_=False)
     try:
-        agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap,
-                            _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
-        ckpt["agent"].pop("replay", None)
-        agent.load_state_dict(ckpt["agent"])
-        report = audit_heads(agent, env, args.min_tries, args.max_steps, args.epsilon)
+        report = audit_heads(agent_from_checkpoint(ckpt, env), env, args.min_tries, args.max_steps, args.epsilon)
     finally:
         env.close()
     report = {"checkpoint": str(path), "frames": ckpt.get("frames"), **report}

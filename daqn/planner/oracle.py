@@ -54,10 +54,14 @@ class OracleL0:
         num_actions: grid actions (4).
         max_nodes: search budget per plan before giving up (the skill then fails).
         seed: RNG of the random actions.
+        epsilon: chance of a random action instead of the plan's (evaluation runs act as the
+            learned L0 is evaluated, at ``eval.epsilon``; training plays the plan).
     """
 
-    def __init__(self, env, projection=None, num_actions: int = 4, max_nodes: int = 200_000, seed: int = 0):
+    def __init__(self, env, projection=None, num_actions: int = 4, max_nodes: int = 200_000, seed: int = 0,
+                 epsilon: float = 0.0):
         self.env = env
+        self.epsilon = epsilon
         self.gym_envs = gym_envs_of(env)
         self.projection = projection if projection is not None else getattr(env, "projection", None)
         if self.projection is None or not hasattr(self.projection, "project"):
@@ -117,8 +121,8 @@ class OracleL0:
     def action_for(self, index: int, start, goal) -> int:
         """The oracle's action for env ``index`` running an option ``start -> goal``."""
         goal = tuple(int(v) for v in np.asarray(goal).reshape(-1))
-        if not goal or goal[0] < 0:  # explore option: act randomly
-            return int(self.rng.integers(self.num_actions))
+        if not goal or goal[0] < 0 or self.epsilon and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.num_actions))  # explore option, or epsilon
         start = tuple(int(v) for v in np.asarray(start).reshape(-1))
         u = self.gym_envs[index]
         snapshot = u.get_state()
@@ -136,6 +140,16 @@ class OracleL0:
         acts = [self.action_for(i, starts[i], goals[i]) for i in range(n_env)]
         td.set("action", torch.tensor(acts, dtype=torch.int64, device=td.device).reshape(td.batch_size))
         return td
+
+    @property
+    def epsilon(self) -> float:
+        return self._epsilon
+
+    @epsilon.setter
+    def epsilon(self, value: float) -> None:
+        if not 0.0 <= float(value) <= 1.0:
+            raise ValueError(f"OracleL0: epsilon must be in [0, 1], got {value}")
+        self._epsilon = float(value)
 
     def clear_cache(self) -> None:
         self._plans.clear()

@@ -1,0 +1,85 @@
+"""Evaluate a saved run again, under an evaluation protocol of your choice.
+
+Why: a training run evaluates at ``eval.epsilon`` (0.01, as the paper) and keeps only its last
+checkpoint; whether a shortfall comes from the agent or from the random actions of the protocol
+(a random step next to a trap ends a single-life episode) needs the same checkpoint evaluated
+at another epsilon, for longer, or on other evaluation seeds.
+
+``python -m daqn.evaluate RUN_DIR [--epsilon 0.01] [--frames 20000] [--seed S]`` (or a
+``checkpoint.pt``) prints one JSON object: ``mean_return``, the number of finished
+``episodes``, how many of them scored each return (``returns``), and for DAQN the evaluation's
+option runs and successes. Nothing is written back: the checkpoint is read only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+
+def agent_from_checkpoint(ckpt: dict, env, device: str = "cpu"):
+    """The run's agent, rebuilt from its saved config on ``env`` and loaded without its replay
+    (a one-slot buffer: the tools act, they do not train)."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create(ckpt.get("config", {}))
+    agent = instantiate(cfg.agent, env=env, device=device, seed=int(cfg.get("seed", 0)),
+                        step_cap=cfg.env.step_cap, _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
+    state = dict(ckpt["agent"])
+    state.pop("replay", None)
+    agent.load_state_dict(state)
+    return agent
+
+
+def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | None = None) -> dict:
+    """``agent.evaluate`` of a loaded checkpoint for ``frames`` env frames; the report as a dict."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from daqn.train import EVAL_SEED_OFFSET, seed_everything
+
+    cfg = OmegaConf.create(ckpt.get("config", {}))
+    if seed is None:
+        seed = int(cfg.get("seed", 0)) + EVAL_SEED_OFFSET
+    seed_everything(seed)  # the random actions too: the same seed gives the same report
+    env = instantiate(cfg.env, seed=0, _recursive_=False)
+    eval_env = instantiate(cfg.env, seed=seed, _recursive_=False)
+    try:
+        agent = agent_from_checkpoint(ckpt, env)
+        steps = max(frames // int(cfg.env.get("frame_skip", 1)), 1)
+        report: dict = {}
+        mean = agent.evaluate(eval_env, steps, epsilon, report=report)
+    finally:
+        env.close()
+        eval_env.close()
+    returns = report.pop("returns")
+    return {"frames_trained": ckpt.get("frames"), "epsilon": epsilon, "eval_frames": frames, "eval_seed": seed,
+            "mean_return": mean, "episodes": len(returns),
+            "returns": {f"{r:g}": n for r, n in sorted(Counter(returns).items())}, **report}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("path", help="a run directory or its checkpoint.pt")
+    parser.add_argument("--epsilon", type=float, default=0.01, help="L0 random-action probability (0 = greedy)")
+    parser.add_argument("--frames", type=int, default=20_000, help="env frames to evaluate for")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="evaluation env seed (default: the one the run's own evaluations use)")
+    args = parser.parse_args(argv)
+    if not 0.0 <= args.epsilon <= 1.0 or args.frames < 1:
+        parser.error(f"need 0 <= --epsilon <= 1 and --frames >= 1 (got {args.epsilon}, {args.frames})")
+    from daqn.checkpoint import load_run
+
+    try:
+        path, ckpt = load_run(args.path)
+    except FileNotFoundError as err:
+        parser.error(str(err))
+    if "config" not in ckpt or "agent" not in ckpt:
+        parser.error(f"{path} is not a daqn-train checkpoint (no config or agent state)")
+    report = {"checkpoint": str(path), **evaluate_checkpoint(ckpt, args.frames, args.epsilon, args.seed)}
+    print(json.dumps(report))
+    return report
+
+
+if __name__ == "__main__":
+    main()
