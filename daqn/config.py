@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, DictConfig, OmegaConf
 
 
 # --------------------------------------------------------------------------- env
@@ -198,6 +198,24 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
+
+
+def saved_run_config(saved: dict) -> DictConfig:
+    """A checkpoint's run config in the current schema: keys added since it was written come at
+    their defaults and keys since removed are dropped, so the tools load runs of older versions."""
+    def defaults(schema) -> dict:
+        return OmegaConf.to_container(OmegaConf.structured(schema))
+
+    def known(values: dict, schema: dict) -> dict:
+        return {k: known(v, schema[k]) if isinstance(v, dict) and isinstance(schema[k], dict) else v
+                for k, v in values.items() if k in schema}
+
+    agent, env = saved.get("agent", {}), saved.get("env", {})
+    base = defaults(TrainConfig)
+    base["agent"] = defaults(DAQNAgentConfig if str(agent.get("_target_", "")).endswith("DAQNAgent")
+                             else BaselineAgentConfig)
+    base["env"] = defaults(AtariEnvConfig if "frame_skip" in env else GridEnvConfig)
+    return OmegaConf.merge(OmegaConf.create(base), OmegaConf.create(known(saved, base)))
 
 
 def register_configs() -> None:

@@ -20,9 +20,10 @@ def agent_from_checkpoint(ckpt: dict, env, device: str = "cpu"):
     """The run's agent, rebuilt from its saved config on ``env`` and loaded without its replay
     (a one-slot buffer: the tools act, they do not train)."""
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
-    cfg = OmegaConf.create(ckpt.get("config", {}))
+    from daqn.config import saved_run_config
+
+    cfg = saved_run_config(ckpt.get("config", {}))
     agent = instantiate(cfg.agent, env=env, device=device, seed=int(cfg.get("seed", 0)),
                         step_cap=cfg.env.step_cap, _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
     state = dict(ckpt["agent"])
@@ -34,11 +35,11 @@ def agent_from_checkpoint(ckpt: dict, env, device: str = "cpu"):
 def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | None = None) -> dict:
     """``agent.evaluate`` of a loaded checkpoint for ``frames`` env frames; the report as a dict."""
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
+    from daqn.config import saved_run_config
     from daqn.train import EVAL_SEED_OFFSET, seed_everything
 
-    cfg = OmegaConf.create(ckpt.get("config", {}))
+    cfg = saved_run_config(ckpt.get("config", {}))
     if seed is None:
         seed = int(cfg.get("seed", 0)) + EVAL_SEED_OFFSET
     seed_everything(seed)  # the random actions too: the same seed gives the same report

@@ -127,6 +127,35 @@ def test_evaluate_replays_a_checkpoint_under_the_asked_protocol(finished_run):
     assert missing.returncode != 0 and "no checkpoint" in missing.stderr
 
 
+def test_tools_load_checkpoints_written_before_keys_were_added(finished_run, tmp_path):
+    """A run saved by another daqn version: missing keys come back at their defaults, retired
+    ones are dropped, and the evaluation is the one of the complete config."""
+    import torch
+
+    run_dir, _ = finished_run
+    ckpt = load(run_dir / "checkpoint.pt")
+    del ckpt["config"]["agent"]["planner"]["novel_tries"], ckpt["config"]["eval"]["greedy"]
+    ckpt["config"]["agent"]["retired_key"] = 3
+    torch.save(ckpt, tmp_path / "checkpoint.pt")
+    args = ("--epsilon", "0", "--frames", "300", "--seed", "3")
+    old, new = evaluate_cli(tmp_path, *args), evaluate_cli(run_dir, *args)
+    assert old.returncode == 0, old.stderr[-2000:]
+    strip = lambda proc: {k: v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items() if k != "checkpoint"}
+    assert strip(old) == strip(new)
+
+
+def test_saved_run_config_fills_the_schema_of_the_saved_agent():
+    from daqn.config import saved_run_config
+
+    daqn = saved_run_config({"agent": {"_target_": "daqn.agents.daqn_agent.DAQNAgent"}, "env": {"name": "toy_mr"}})
+    assert daqn.agent.planner.novel_tries == 0 and daqn.env.max_steps == 10_000 and daqn.eval.greedy is False
+    ddqn = saved_run_config({"agent": {"_target_": "daqn.agents.baselines.DDQNAgent", "name": "im"},
+                             "env": {"name": "montezuma", "frame_skip": 4}})
+    assert ddqn.agent.name == "im" and ddqn.agent.eval_epsilon == 0.01 and "planner" not in ddqn.agent
+    assert ddqn.env.single_life is False  # the Atari schema, picked by its frame_skip
+    assert "retired" not in saved_run_config({"agent": {"retired": 1}, "env": {}}).agent
+
+
 def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):
     run_dir, _ = finished_run
     first = read_metrics(run_dir)

@@ -127,16 +127,16 @@ def main(argv=None) -> dict:
     if not 0.0 <= args.epsilon <= 1.0 or args.max_steps < 1:
         parser.error(f"need 0 <= --epsilon <= 1 and --max-steps >= 1 (got {args.epsilon}, {args.max_steps})")
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
     from daqn.checkpoint import load_run
+    from daqn.config import saved_run_config
     from daqn.evaluate import agent_from_checkpoint
 
     try:
         path, ckpt = load_run(args.path)
     except FileNotFoundError as err:
         parser.error(str(err))
-    cfg = OmegaConf.create(ckpt.get("config", {}))
+    cfg = saved_run_config(ckpt.get("config", {}))
     if cfg.get("agent", {}).get("l0") != "dqn" or "learner" not in ckpt.get("agent", {}):
         parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")
     env = instantiate(cfg.env, seed=0, _recursive_=False)

@@ -46,9 +46,10 @@ def _abstraction_of(config: dict):
     """The run's AbstractionSpec, rebuilt from its env config (None when that fails)."""
     try:
         from hydra.utils import instantiate
-        from omegaconf import OmegaConf
 
-        env = instantiate(OmegaConf.create(config["env"]), seed=0, _recursive_=False)
+        from daqn.config import saved_run_config
+
+        env = instantiate(saved_run_config(config).env, seed=0, _recursive_=False)
         spec = env.abstraction
         env.close()
         return spec
