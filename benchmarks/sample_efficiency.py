@@ -130,10 +130,13 @@ def summarise_run(metrics_csv: Path, solve_reward: float = 1.0) -> dict:
 
     Also the two series the results tables quote: ``rooms_first_at`` (the first logged frame
     at which each new room count was reached, keys are counts) and ``eval_rewards`` (frame ->
-    evaluation reward), so a table can be read off the summary instead of the CSV.
+    evaluation reward), so a table can be read off the summary instead of the CSV. Runs with
+    ``eval.greedy=true`` add ``frames_to_solve_greedy`` and ``eval_rewards_greedy``, the same for
+    the greedy-L0 evaluation (a random step beside a trap ends a single-life Toy MR episode, so
+    evaluations at epsilon 0.01 stay below 1 there even with perfect skills).
     """
     frames_solved, last_eval, best_eval, rooms, frames = None, math.nan, math.nan, 0, 0
-    rooms_first_at, evals = {}, {}
+    rooms_first_at, evals, greedy = {}, {}, {}
     with open(metrics_csv, newline="") as f:
         for row in csv.DictReader(f):
             frames = int(_float(row.get("frames")) or 0)
@@ -144,13 +147,17 @@ def summarise_run(metrics_csv: Path, solve_reward: float = 1.0) -> dict:
                 best_eval = reward if math.isnan(best_eval) else max(best_eval, reward)
                 if frames_solved is None and reward >= solve_reward:
                     frames_solved = frames
+            if not math.isnan(g := _float(row.get("eval_reward_greedy"))):
+                greedy[frames] = g
             r = _float(row.get("rooms_discovered"))
             if not math.isnan(r) and int(r) > rooms:
                 rooms = int(r)
                 rooms_first_at[rooms] = frames
     return {"run": str(metrics_csv.parent), "frames": frames, "frames_to_solve": frames_solved,
             "final_eval_reward": last_eval, "best_eval_reward": best_eval, "max_rooms_discovered": rooms,
-            "rooms_first_at": rooms_first_at, "eval_rewards": evals}
+            "rooms_first_at": rooms_first_at, "eval_rewards": evals,
+            **({"frames_to_solve_greedy": next((f for f, g in greedy.items() if g >= solve_reward), None),
+                "eval_rewards_greedy": greedy} if greedy else {})}
 
 
 def summarise(exp: Experiment, root: Path, solve_reward: float = 1.0) -> dict:

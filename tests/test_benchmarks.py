@@ -110,6 +110,15 @@ def test_summarise_run_finds_the_first_solving_frame(tmp_path):
     assert out["max_rooms_discovered"] == 4 and out["frames"] == 4000
     assert out["rooms_first_at"] == {1: 1000, 2: 2000, 4: 3000}
     assert out["eval_rewards"] == {2000: 0.0, 3000: 1.0, 4000: 0.5}
+    assert "frames_to_solve_greedy" not in out  # a run without eval.greedy
+
+
+def test_summarise_run_reads_the_greedy_evaluation_when_logged(tmp_path):
+    csv_path = tmp_path / "metrics.csv"
+    csv_path.write_text("frames,eval_reward,eval_reward_greedy\n1000,0.5,0.0\n1500,,\n2000,0.8,1.0\n3000,0.9,1.0\n")
+    out = summarise_run(csv_path)
+    assert out["frames_to_solve"] is None and out["frames_to_solve_greedy"] == 2000
+    assert out["eval_rewards_greedy"] == {1000: 0.0, 2000: 1.0, 3000: 1.0}
 
 
 def test_optimizer_step_benchmark_reports_every_setting_against_the_old_one():
