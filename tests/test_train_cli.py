@@ -88,6 +88,10 @@ def test_head_audit_rolls_every_known_head_out_from_every_start_cell(finished_ru
         assert option["cells"] == sum(option["outcomes"].values()) > 0  # Four Rooms: every room has floor
         assert set(option["outcomes"]) <= {"goal", "other", "died", "timeout"}
         assert option["success"] == option["outcomes"].get("goal", 0) / option["cells"]
+        weakest = option["weakest_states"]
+        assert 1 <= len(weakest) <= 3 and sum(w["cells"] for w in weakest) <= option["cells"]
+        assert [w["success"] for w in weakest] == sorted(w["success"] for w in weakest)
+        assert min(w["success"] for w in weakest) <= option["success"]  # the weakest is at most the mean
     rates = [o["success"] for o in audit["options"]]
     assert audit["mean_success"] == pytest.approx(sum(rates) / len(rates))
     assert rates == sorted(rates)  # weakest first

@@ -7,8 +7,9 @@ not learnt (results.md, Toy MR: heads that walk into a wall where their runs rar
 
 ``python -m daqn.agents.head_audit RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object:
 ``mean_success`` over the audited options and, per option, the share of start cells from
-which the head (greedy, or at ``--epsilon``) reached the goal, the mean steps it took, and how
-the other rollouts ended (``other`` abstract state, ``died``, ``timeout``). Grid worlds only: it
+which the head (greedy, or at ``--epsilon``) reached the goal, the mean steps it took, how
+the other rollouts ended (``other`` abstract state, ``died``, ``timeout``) and its three weakest
+start states. Grid worlds only: it
 sets true states with ``set_state``.
 """
 from __future__ import annotations
@@ -90,22 +91,29 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
         for o in range(model.num_options):
             if model.tries[o] < min_tries or o + 1 >= qnet.num_heads:
                 continue
-            outcomes, goal_steps = Counter(), []
+            outcomes, goal_steps, by_state = Counter(), [], []
             for s in (model.pair_state[p] for p in model.option_pairs[o]):  # the states it applies in
                 if s not in cells_of:
                     cells_of[s] = start_cells(grid_env, projection, model.state_attrs[s])
                 goal = model.goal_of(s, o)
+                reached = 0
                 for state in cells_of[s]:
                     end, steps = rollout(grid_env, projection, qnet, o + 1, state, goal, max_steps, epsilon, rng)
                     outcomes[end] += 1
                     if end == "goal":
                         goal_steps.append(steps)
+                        reached += 1
+                if cells_of[s]:
+                    by_state.append({"state": s, "attrs": [int(v) for v in model.state_attrs[s]],
+                                     "cells": len(cells_of[s]), "success": reached / len(cells_of[s])})
             n = sum(outcomes.values())
             per_option.append({
                 "option": o, "diff": [list(t) for t in model.option_diff[o]], "tries": int(model.tries[o]),
                 "success_rate": model.success_rate(o), "cells": n,
                 "success": outcomes["goal"] / n if n else None, "outcomes": dict(outcomes),
                 "goal_steps_mean": float(np.mean(goal_steps)) if goal_steps else None,
+                # a head can fail from one start state only (one inventory), hidden in the mean
+                "weakest_states": sorted(by_state, key=lambda b: b["success"])[:3],
             })
     finally:
         qnet.train(was_training)
