@@ -16,6 +16,7 @@ import argparse
 import json
 from collections import Counter
 
+
 def agent_from_checkpoint(ckpt: dict, env, device: str = "cpu"):
     """The run's agent, rebuilt from its saved config on ``env`` and loaded without its replay
     (a one-slot buffer: the tools act, they do not train)."""

@@ -9,8 +9,7 @@ not learnt (results.md, Toy MR: heads that walk into a wall where their runs rar
 ``mean_success`` over the audited options and, per option, the share of start cells from
 which the head (greedy, or at ``--epsilon``) reached the goal, the mean steps it took, how
 the other rollouts ended (``other`` abstract state, ``died``, ``timeout``) and its three weakest
-start states. Grid worlds only: it
-sets true states with ``set_state``.
+start states. Grid worlds only: it sets true states with ``set_state``.
 """
 from __future__ import annotations
 
