@@ -61,6 +61,14 @@ def load_run(path: str | os.PathLike) -> tuple[Path, Any]:
     return path, load(path)
 
 
+def load_run_or_exit(parser, path: str | os.PathLike) -> tuple[Path, Any]:
+    """:func:`load_run` for a command-line tool: no checkpoint there is the tool's usage error."""
+    try:
+        return load_run(path)
+    except FileNotFoundError as err:
+        parser.error(str(err))
+
+
 class Checkpointer:
     """Writes ``RUN_DIR/checkpoint.pt`` atomically; stale temporary files are removed on start."""
 

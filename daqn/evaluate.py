@@ -70,12 +70,9 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if not 0.0 <= args.epsilon <= 1.0 or args.frames < 1:
         parser.error(f"need 0 <= --epsilon <= 1 and --frames >= 1 (got {args.epsilon}, {args.frames})")
-    from daqn.checkpoint import load_run
+    from daqn.checkpoint import load_run_or_exit
 
-    try:
-        path, ckpt = load_run(args.path)
-    except FileNotFoundError as err:
-        parser.error(str(err))
+    path, ckpt = load_run_or_exit(parser, args.path)
     if "config" not in ckpt or "agent" not in ckpt:
         parser.error(f"{path} is not a daqn-train checkpoint (no config or agent state)")
     report = {"checkpoint": str(path), **evaluate_checkpoint(ckpt, args.frames, args.epsilon, args.seed)}

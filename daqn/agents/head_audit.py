@@ -135,14 +135,11 @@ def main(argv=None) -> dict:
         parser.error(f"need 0 <= --epsilon <= 1 and --max-steps >= 1 (got {args.epsilon}, {args.max_steps})")
     from hydra.utils import instantiate
 
-    from daqn.checkpoint import load_run
+    from daqn.checkpoint import load_run_or_exit
     from daqn.config import saved_run_config
     from daqn.evaluate import agent_from_checkpoint
 
-    try:
-        path, ckpt = load_run(args.path)
-    except FileNotFoundError as err:
-        parser.error(str(err))
+    path, ckpt = load_run_or_exit(parser, args.path)
     cfg = saved_run_config(ckpt.get("config", {}))
     if cfg.get("agent", {}).get("l0") != "dqn" or "learner" not in ckpt.get("agent", {}):
         parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")

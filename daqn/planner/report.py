@@ -63,12 +63,9 @@ def main(argv=None) -> dict:
     parser.add_argument("path", help="a run directory or its checkpoint.pt")
     parser.add_argument("--max-listed", type=int, default=20, help="states / options listed at most")
     args = parser.parse_args(argv)
-    from daqn.checkpoint import load_run
+    from daqn.checkpoint import load_run_or_exit
 
-    try:
-        path, ckpt = load_run(args.path)
-    except FileNotFoundError as err:
-        parser.error(str(err))
+    path, ckpt = load_run_or_exit(parser, args.path)
     planner_state = ckpt.get("agent", {}).get("planner")
     if planner_state is None:
         parser.error(f"{path} holds no planner (not a DAQN run)")
