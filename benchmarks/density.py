@@ -23,7 +23,10 @@ def measure_density_update_us(frames: int = 2000, seed: int = 0, ale_frames: int
     the core (reported as ``density_update_wall_us``). Also reports the fastest block.
     With ``ale_frames > 0`` each block is followed by that many raw ALE frames, and
     ``density_over_raw_ale_frame`` is the median of the per-block ratios: both sides are timed
-    under the same load, so the ratio holds where the absolute figure drifts.
+    under the same load, so the ratio holds where the absolute figure drifts. Its ``_min`` is
+    the least disturbed block's: the memory-bound density tables suffer more than the emulator
+    when other processes share the caches (a CI run beside two trainings measured a median of 12
+    where about 5 is usual).
     """
     if frames < 5:
         raise ValueError(f"measure_density_update_us: frames must be >= 5, got {frames}")
@@ -62,6 +65,7 @@ def measure_density_update_us(frames: int = 2000, seed: int = 0, ale_frames: int
     }
     if ratios:
         out["density_over_raw_ale_frame"] = float(np.median(ratios))
+        out["density_over_raw_ale_frame_min"] = float(min(ratios))
         out["ale_frames_per_block"] = ale_frames
     return out
 
