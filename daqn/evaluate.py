@@ -8,7 +8,8 @@ at another epsilon, for longer, or on other evaluation seeds.
 ``python -m daqn.evaluate RUN_DIR [--epsilon 0.01] [--frames 20000] [--seed S]`` (or a
 ``checkpoint.pt``) prints one JSON object: ``mean_return``, the number of finished
 ``episodes``, how many of them scored each return (``returns``), and for DAQN the evaluation's
-option runs and successes. Nothing is written back: the checkpoint is read only.
+option runs and successes and the (start state, option) pairs that failed most, by how their
+runs ended (``option_failures``). Nothing is written back: the checkpoint is read only.
 """
 from __future__ import annotations
 

@@ -89,6 +89,14 @@ def test_oracle_agent_is_evaluated_at_the_asked_epsilon():
     agent.evaluate(eval_env, 1500, epsilon=1.0, report=noisy)
     rate = {k: r["option_successes"] / max(r["option_runs"], 1) for k, r in (("greedy", greedy), ("noisy", noisy))}
     assert greedy["option_runs"] >= 20 and rate["greedy"] >= 0.95 and rate["noisy"] < 0.8, rate
+    # the report names the failing (state, option) pairs and how their runs ended
+    for r in (greedy, noisy):
+        rows = r["option_failures"]
+        assert sum(row["failures"] for row in rows) <= r["option_runs"] - r["option_successes"]
+        for row in rows:
+            ends = {k: row[k] for k in ("terminated", "timeout", "other") if k in row}
+            assert ends and sum(ends.values()) == row["failures"] and row["state"].startswith("room=")
+    assert noisy["option_failures"] and noisy["option_failures"][0]["failures"] >= 1
 
 
 def test_planner_with_oracle_skills_succeeds():

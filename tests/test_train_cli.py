@@ -121,6 +121,7 @@ def test_evaluate_replays_a_checkpoint_under_the_asked_protocol(finished_run):
         mean = sum(float(r) * n for r, n in report["returns"].items()) / report["episodes"]
         assert report["mean_return"] == pytest.approx(mean)
     assert 0 <= report["option_successes"] <= report["option_runs"]
+    assert sum(row["failures"] for row in report["option_failures"]) <= report["option_runs"] - report["option_successes"]
     again = json.loads(evaluate_cli(run_dir, "--epsilon", "0", "--frames", "400", "--seed", "7")
                        .stdout.strip().splitlines()[-1])
     assert again == report  # the same checkpoint, seed and protocol: the same evaluation

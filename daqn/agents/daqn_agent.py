@@ -163,7 +163,8 @@ class DAQNAgent:
         not training frames, so nothing seen in them may feed the L1 model, and training does not
         depend on how often it is evaluated. ``on_step(tensordict)`` is called before every
         action (video recording). ``report``, when given, receives the finished episodes'
-        ``"returns"`` and the evaluation's ``"option_runs"`` and ``"option_successes"``.
+        ``"returns"``, the evaluation's ``"option_runs"`` and ``"option_successes"``, and
+        ``"option_failures"``: the ten (start state, option) pairs that failed most, by how.
         """
         policy = self.eval_policy_for(env)
         if self.learner is not None:
@@ -179,10 +180,22 @@ class DAQNAgent:
         try:
             mean = mean_eval_return(collector, report)
             if report is not None:
-                report.update(option_runs=collector.option_runs, option_successes=collector.option_successes)
+                report.update(option_runs=collector.option_runs, option_successes=collector.option_successes,
+                              option_failures=self._failure_table(collector.option_failures))
             return mean
         finally:
             self.planner.load_state_dict(before)
+
+    def _failure_table(self, failures, listed: int = 10) -> list[dict]:
+        """The (start state, option) pairs that failed most often, with how their runs ended."""
+        by_pair: dict = {}
+        for (state, option, how), n in failures.items():
+            by_pair.setdefault((state, option), {})[how] = n
+        model = self.planner.model
+        rows = [{"state": self.spec.describe(model.state_attrs[s]), "option": o,
+                 "goal": self.spec.describe_diff(model.option_diff[o]), "failures": sum(ends.values()), **ends}
+                for (s, o), ends in by_pair.items()]
+        return sorted(rows, key=lambda r: -r["failures"])[:listed]
 
     def stats(self) -> dict:
         s = self.planner.stats()

@@ -18,6 +18,8 @@ Example:
 """
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -66,6 +68,10 @@ class PlannerCollector:
         self._collected = 0  # frames of this collector instance (what total_frames bounds)
         self.option_runs = 0
         self.option_successes = 0
+        # failed runs of discovered options: (start state index, option, "terminated" / "timeout" /
+        # "other") -> count, this collector's only (what an evaluation report lists; in a
+        # single-life grid world "terminated" without success is a death)
+        self.option_failures: Counter = Counter()
         self.episodes = 0
         self.episode_rewards: list[float] = []  # finished episodes, drained by the trainer
         self._td: TensorDictBase | None = None
@@ -165,6 +171,11 @@ class PlannerCollector:
                                                end_pred[b], bool(terminated[b]))
                     self.option_runs += 1
                     self.option_successes += int(info["success"])
+                    choice = self._choices[b]
+                    if not info["success"] and choice.option != EXPLORE:
+                        how = ("terminated" if terminated[b] else
+                               "timeout" if self._steps[b] >= self.step_cap else "other")
+                        self.option_failures[(choice.start_index, choice.option, how)] += 1
                     if done[b]:
                         self.episodes += 1
                         self.episode_rewards.append(float(self._episode_reward[b]))
