@@ -18,14 +18,12 @@ import json
 from collections import Counter
 
 
-def agent_from_checkpoint(ckpt: dict, env, device: str = "cpu"):
-    """The run's agent, rebuilt from its saved config on ``env`` and loaded without its replay
-    (a one-slot buffer: the tools act, they do not train)."""
+def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu"):
+    """The run's agent, rebuilt on ``env`` from ``cfg`` (its config as ``saved_run_config``
+    completes it) and loaded without its replay (a one-slot buffer: the tools act, they do not
+    train)."""
     from hydra.utils import instantiate
 
-    from daqn.config import saved_run_config
-
-    cfg = saved_run_config(ckpt.get("config", {}))
     agent = instantiate(cfg.agent, env=env, device=device, seed=int(cfg.get("seed", 0)),
                         step_cap=cfg.env.step_cap, _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
     state = dict(ckpt["agent"])
@@ -48,7 +46,7 @@ def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | Non
     env = instantiate(cfg.env, seed=0, _recursive_=False)
     eval_env = instantiate(cfg.env, seed=seed, _recursive_=False)
     try:
-        agent = agent_from_checkpoint(ckpt, env)
+        agent = agent_from_checkpoint(ckpt, cfg, env)
         steps = max(frames // int(cfg.env.get("frame_skip", 1)), 1)
         report: dict = {}
         mean = agent.evaluate(eval_env, steps, epsilon, report=report)

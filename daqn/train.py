@@ -133,6 +133,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         print(f"resume=true but {run_dir} has no checkpoint yet: starting at frame 0")
     meter.frames0 = frames
     next_eval = next_multiple(frames, cfg.eval.every_frames)
+    eval_steps = max(cfg.eval.frames // frames_per_step, 1)  # agent steps per evaluation
     next_log = next_multiple(frames, cfg.logger.every_frames)
     next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
     next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
@@ -162,12 +163,10 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                 losses += agent.observe(batch)
                 row = {}
                 if frames >= next_eval:
-                    eval_reward = agent.evaluate(eval_env, max(cfg.eval.frames // frames_per_step, 1),
-                                                 cfg.eval.epsilon)
+                    eval_reward = agent.evaluate(eval_env, eval_steps, cfg.eval.epsilon)
                     row["eval_reward"] = eval_reward
                     if cfg.eval.greedy and cfg.eval.epsilon > 0:
-                        row["eval_reward_greedy"] = agent.evaluate(
-                            eval_env, max(cfg.eval.frames // frames_per_step, 1), 0.0)
+                        row["eval_reward_greedy"] = agent.evaluate(eval_env, eval_steps, 0.0)
                     if cfg.logger.video:
                         record_video(agent, cfg, logger, frames)
                     next_eval = next_multiple(frames, cfg.eval.every_frames)

@@ -145,7 +145,8 @@ def main(argv=None) -> dict:
         parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")
     env = instantiate(cfg.env, seed=0, _recursive_=False)
     try:
-        report = audit_heads(agent_from_checkpoint(ckpt, env), env, args.min_tries, args.max_steps, args.epsilon)
+        report = audit_heads(agent_from_checkpoint(ckpt, cfg, env), env, args.min_tries, args.max_steps,
+                             args.epsilon)
     finally:
         env.close()
     report = {"checkpoint": str(path), "frames": ckpt.get("frames"), **report}
