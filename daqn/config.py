@@ -67,6 +67,9 @@ class PlannerConfig:
     # runs of a known option from a state for which an outcome into a never-seen state keeps the
     # R-Max value (daqn/planner/value_iteration.py); 0 = never, the paper
     novel_tries: int = 0
+    # whose recent evaluation runs set an option run's L0 epsilon: "option" (all of the option's,
+    # the paper) or "start_state" (those from the run's start state, daqn/planner/planner.py)
+    epsilon_scope: str = "option"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

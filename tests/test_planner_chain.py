@@ -251,3 +251,38 @@ def test_graph_of_600_states_draws_without_scipy(tmp_path):
     assert len({next(iter(r)) for r in radius.values()}) == 24
     with open(draw_graph(planner, tmp_path / "big.png"), "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_epsilon_scope_start_state_follows_the_runs_from_the_start_state():
+    a, a2, b, b2 = (0, 0, 0, 0), (0, 0, 1, 0), (1, 0, 0, 0), (1, 0, 1, 0)  # a2, b2: key collected
+    planners = {scope: make(epsilon_scope=scope) for scope in ("option", "start_state")}
+    for planner in planners.values():
+        planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, b, predicates(b), False)
+        o_b = planner.model.find_option(((0, 0, 1),), predicates(a))
+        s_a2 = planner.observe_state(a2, predicates(a2))
+        assert o_b in planner.model.applicable_options(s_a2)  # one head, two start states
+        for _ in range(10):  # it works from a ...
+            planner.record(planner.choice_for(a, predicates(a), o_b, evaluation=True), 0.0, b,
+                           predicates(b), False)
+        for _ in range(3):  # ... and fails from a2
+            planner.record(planner.choice_for(a2, predicates(a2), o_b, evaluation=True), 0.0, a2,
+                           predicates(a2), False)
+    pooled, per_start = planners["option"], planners["start_state"]
+    s_a, s_a2 = (per_start.model.state_index[x] for x in (a, a2))
+    assert pooled.epsilon_of(o_b, s_a2) == pooled.epsilon_of(o_b, s_a) == pytest.approx(0.3)
+    assert per_start.epsilon_of(o_b, s_a2) == 1.0
+    assert per_start.epsilon_of(o_b, s_a) == per_start.min_epsilon
+    assert per_start.choice_for(a2, predicates(a2), o_b).epsilon == 1.0
+    assert per_start.epsilon_of(o_b) == pytest.approx(0.3)  # no start state given: the option's
+    # fewer than PAIR_MIN_EVAL_RUNS runs from a start state: the option's rate
+    a3 = (0, 0, 1, 1)
+    s_a3 = per_start.observe_state(a3, predicates(a3))
+    per_start.record(per_start.choice_for(a3, predicates(a3), o_b, evaluation=True), 0.0, a3,
+                     predicates(a3), False)
+    assert per_start.epsilon_of(o_b, s_a3) == pytest.approx(0.4)
+    restored = make(epsilon_scope="start_state")
+    restored.load_state_dict(pickle.loads(pickle.dumps(per_start.state_dict())))
+    assert [restored.epsilon_of(o_b, s) for s in (s_a, s_a2, s_a3)] == \
+        [per_start.epsilon_of(o_b, s) for s in (s_a, s_a2, s_a3)]
+    with pytest.raises(ValueError, match="epsilon_scope"):
+        make(epsilon_scope="room")

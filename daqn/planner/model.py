@@ -147,6 +147,7 @@ class FactoredModel:
         self.pair_option: list[int] = []
         self.state_pairs: list[list[int]] = []
         self.pair_tries = GrowArray(np.int64)  # runs of the option started in the pair's state
+        self.pair_eval_results: list[deque] = []  # recent evaluation runs started in the pair's state
         self.entry_pair: list[int] = []
         self.entry_outcome: list[int] = []
         self.entry_next: list[int] = []
@@ -293,6 +294,7 @@ class FactoredModel:
         self.state_pairs[state_idx].append(p)
         self.option_pairs[option].append(p)
         self.pair_tries.append(0)
+        self.pair_eval_results.append(deque(maxlen=self.success_window))
         for out in self.option_outcomes[option].values():
             self._add_entry(p, out)
 
@@ -341,6 +343,12 @@ class FactoredModel:
         """Success rate over the recent evaluation runs, None before any."""
         res = self.eval_results[option]
         return (sum(res) / len(res)) if res else None
+
+    def pair_success_rate(self, state_idx: int, option: int, min_runs: int = 1) -> float | None:
+        """Success rate over the recent evaluation runs of ``option`` started at ``state_idx``;
+        None while fewer than ``min_runs`` are kept."""
+        res = self.pair_eval_results[self.pair_of(state_idx, option)]
+        return (sum(res) / len(res)) if len(res) >= max(1, min_runs) else None
 
     def eval_success_rates(self) -> np.ndarray:
         """float [O]: :meth:`success_rate` of every option, NaN before its first evaluation run."""
@@ -392,6 +400,8 @@ class FactoredModel:
             # keyed by (state, option): replaying states then options orders pairs differently
             "pair_tries": {(s, o): int(n) for s, o, n in zip(self.pair_state, self.pair_option, self.pair_tries)
                            if n},
+            "pair_eval_results": {(s, o): list(r) for s, o, r in
+                                  zip(self.pair_state, self.pair_option, self.pair_eval_results) if r},
         }
 
     @classmethod
@@ -416,4 +426,6 @@ class FactoredModel:
                          for k, v in sd["transitions"].items()}
         for (state, option), n in sd.get("pair_tries", {}).items():  # older checkpoints: none kept
             m.pair_tries[m.pair_of(state, option)] = n
+        for (state, option), res in sd.get("pair_eval_results", {}).items():
+            m.pair_eval_results[m.pair_of(state, option)].extend(res)
         return m
