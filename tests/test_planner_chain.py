@@ -253,21 +253,24 @@ def test_graph_of_600_states_draws_without_scipy(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def _one_head_two_start_states(scope):
+    """Option "room 0 -> 1" works 10 times from a and fails 3 times from a2 (key collected)."""
+    a, a2, b = (0, 0, 0, 0), (0, 0, 1, 0), (1, 0, 0, 0)
+    planner = make(epsilon_scope=scope)
+    planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, b, predicates(b), False)
+    o_b = planner.model.find_option(((0, 0, 1),), predicates(a))
+    s_a2 = planner.observe_state(a2, predicates(a2))
+    assert o_b in planner.model.applicable_options(s_a2)  # one head, two start states
+    for _ in range(10):
+        planner.record(planner.choice_for(a, predicates(a), o_b, evaluation=True), 0.0, b, predicates(b), False)
+    for _ in range(3):
+        planner.record(planner.choice_for(a2, predicates(a2), o_b, evaluation=True), 0.0, a2,
+                       predicates(a2), False)
+    return planner, a, a2, o_b
+
+
 def test_epsilon_scope_start_state_follows_the_runs_from_the_start_state():
-    a, a2, b, b2 = (0, 0, 0, 0), (0, 0, 1, 0), (1, 0, 0, 0), (1, 0, 1, 0)  # a2, b2: key collected
-    planners = {scope: make(epsilon_scope=scope) for scope in ("option", "start_state")}
-    for planner in planners.values():
-        planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, b, predicates(b), False)
-        o_b = planner.model.find_option(((0, 0, 1),), predicates(a))
-        s_a2 = planner.observe_state(a2, predicates(a2))
-        assert o_b in planner.model.applicable_options(s_a2)  # one head, two start states
-        for _ in range(10):  # it works from a ...
-            planner.record(planner.choice_for(a, predicates(a), o_b, evaluation=True), 0.0, b,
-                           predicates(b), False)
-        for _ in range(3):  # ... and fails from a2
-            planner.record(planner.choice_for(a2, predicates(a2), o_b, evaluation=True), 0.0, a2,
-                           predicates(a2), False)
-    pooled, per_start = planners["option"], planners["start_state"]
+    (pooled, a, a2, o_b), (per_start, *_) = (_one_head_two_start_states(s) for s in ("option", "start_state"))
     s_a, s_a2 = (per_start.model.state_index[x] for x in (a, a2))
     assert pooled.epsilon_of(o_b, s_a2) == pooled.epsilon_of(o_b, s_a) == pytest.approx(0.3)
     assert per_start.epsilon_of(o_b, s_a2) == 1.0
@@ -286,3 +289,14 @@ def test_epsilon_scope_start_state_follows_the_runs_from_the_start_state():
         [per_start.epsilon_of(o_b, s) for s in (s_a, s_a2, s_a3)]
     with pytest.raises(ValueError, match="epsilon_scope"):
         make(epsilon_scope="room")
+
+
+def test_report_lists_the_start_state_a_head_fails_from():
+    from daqn.planner.report import planner_report
+
+    planner, a, a2, o_b = _one_head_two_start_states("option")
+    report = planner_report(planner, ["room", "x", "collected", "door"])
+    assert report["weakest_options"] == []  # pooled: 7 of the last 10 evaluation runs
+    (row,) = report["weakest_start_states"]
+    assert row == {"state": "room=0 x=0 collected=1 door=0", "option": o_b, "evaluation_runs": 3,
+                   "success_rate": 0.0, "option_success_rate": pytest.approx(0.7)}

@@ -3,7 +3,9 @@
 ``python -m daqn.planner.report RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object: the
 figures that explain a stalled run (docs/results.md, Toy MR): states per value of each attribute,
 explore runs spent and the states still exploring, option tries past the m that make an
-option known (known options walking to the next frontier: travel), and the weakest options.
+option known (known options walking to the next frontier: travel), the weakest options, and
+the weakest (start state, option) pairs: a head can fail from one start state while its
+option's pooled rate looks fine.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from collections import Counter
 
 import numpy as np
 
-from daqn.planner.planner import RMaxPlanner
+from daqn.planner.planner import PAIR_MIN_EVAL_RUNS, RMaxPlanner
 
 
 def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, max_listed: int = 20) -> dict:
@@ -28,6 +30,8 @@ def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, ma
     exploring = sorted(np.flatnonzero(active).tolist(), key=lambda s: m.explore_count[s])
     rates = {o: m.success_rate(o) for o in range(m.num_options)}
     weak = sorted((o for o, r in rates.items() if r is not None and r < 0.5), key=lambda o: rates[o])
+    pair_rates = {p: sum(r) / len(r) for p, r in enumerate(m.pair_eval_results) if len(r) >= PAIR_MIN_EVAL_RUNS}
+    weak_pairs = sorted((p for p, r in pair_rates.items() if r < 0.5), key=lambda p: pair_rates[p])
     return {
         "stats": planner.stats(),
         "states_by": {n: {str(v): c for v, c in sorted(Counter(attrs[:, i].tolist()).items())}
@@ -39,6 +43,10 @@ def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, ma
                       for s in exploring[:max_listed]],
         "weakest_options": [{"option": o, "diff": [list(t) for t in m.option_diff[o]],
                              "tries": int(tries[o]), "success_rate": rates[o]} for o in weak[:max_listed]],
+        "weakest_start_states": [
+            {"state": describe(m.state_attrs[m.pair_state[p]]), "option": m.pair_option[p],
+             "evaluation_runs": len(m.pair_eval_results[p]), "success_rate": pair_rates[p],
+             "option_success_rate": rates[m.pair_option[p]]} for p in weak_pairs[:max_listed]],
     }
 
 
