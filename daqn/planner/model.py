@@ -344,10 +344,10 @@ class FactoredModel:
         res = self.eval_results[option]
         return (sum(res) / len(res)) if res else None
 
-    def pair_success_rate(self, state_idx: int, option: int, min_runs: int = 1) -> float | None:
-        """Success rate over the recent evaluation runs of ``option`` started at ``state_idx``;
-        None while fewer than ``min_runs`` are kept."""
-        res = self.pair_eval_results[self.pair_of(state_idx, option)]
+    def pair_success_rate(self, pair: int, min_runs: int = 1) -> float | None:
+        """Success rate over the recent evaluation runs of a (state, option) pair (index, see
+        :meth:`pair_of`); None while fewer than ``min_runs`` are kept."""
+        res = self.pair_eval_results[pair]
         return (sum(res) / len(res)) if len(res) >= max(1, min_runs) else None
 
     def eval_success_rates(self) -> np.ndarray:

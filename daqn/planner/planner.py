@@ -225,7 +225,7 @@ class RMaxPlanner:
             return 1.0
         rate = None
         if self.epsilon_per_start and start_index is not None:
-            rate = self.model.pair_success_rate(start_index, option, PAIR_MIN_EVAL_RUNS)
+            rate = self.model.pair_success_rate(self.model.pair_of(start_index, option), PAIR_MIN_EVAL_RUNS)
         if rate is None:
             rate = self.model.success_rate(option)
         return 1.0 if rate is None else max(self.min_epsilon, 1.0 - rate)

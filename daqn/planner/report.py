@@ -30,7 +30,8 @@ def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, ma
     exploring = sorted(np.flatnonzero(active).tolist(), key=lambda s: m.explore_count[s])
     rates = {o: m.success_rate(o) for o in range(m.num_options)}
     weak = sorted((o for o, r in rates.items() if r is not None and r < 0.5), key=lambda o: rates[o])
-    pair_rates = {p: sum(r) / len(r) for p, r in enumerate(m.pair_eval_results) if len(r) >= PAIR_MIN_EVAL_RUNS}
+    pair_rates = {p: r for p in range(len(m.pair_state))
+                  if (r := m.pair_success_rate(p, PAIR_MIN_EVAL_RUNS)) is not None}
     weak_pairs = sorted((p for p, r in pair_rates.items() if r < 0.5), key=lambda p: pair_rates[p])
     return {
         "stats": planner.stats(),
