@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import sys
 from collections.abc import Sequence
@@ -53,29 +54,103 @@ def find_metrics_files(dirs: Sequence[str | Path]) -> list[Path]:
         if d.is_file() and d.name == "metrics.csv":
             found.add(d.resolve())
         elif d.is_dir():
-            found.update(p.resolve() for p in d.rglob("metrics.csv"))
+            found.update(p.resolve() for p in d.rglob("metrics.csv") if p.is_file())
     if not found:
         searched = ", ".join(str(Path(d)) for d in dirs) or "(no directories given)"
         raise FileNotFoundError(f"no metrics.csv found at or below: {searched}")
     return sorted(found)
 
 
-def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
-    """Read metrics.csv into float columns; empty or unparsable cells become NaN."""
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
+MAX_WARNINGS_PER_FILE = 5
+
+
+def read_metrics(path: str | Path, x: str = "frames") -> dict[str, np.ndarray]:
+    """Read metrics.csv into float columns (empty cell = NaN, a metric not logged at that row).
+
+    A corrupt file is not drawn silently: each problem is warned on stderr with the file and its
+    line number (line 1 = header). Rows that cannot be placed on the ``x`` axis are dropped: a
+    wrong cell count, an unfinished last line (no newline: a run killed mid-write), an ``x`` cell
+    that is empty, not a number or not finite, and ``x`` not above the last kept row's (a repeat,
+    or a resumed run that was not truncated). A metric cell that is not a finite number is read
+    as missing. A file that is not UTF-8 CSV text, is empty or repeats a column name is refused
+    (ValueError naming it).
+    """
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except OSError as err:
+        raise ValueError(f"{path}: cannot be read: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte at offset {err.start}), not a metrics.csv") from None
+    problems: list[str] = []
+    unfinished = None
+    cut = text.rfind("\n") + 1
+    if cut and cut < len(text):
+        unfinished = f"line {text.count(chr(10), 0, cut) + 1}: last line has no newline (a run killed mid-write?): row dropped"
+        text = text[:cut]
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
         header = next(reader, None)
         if not header:
             raise ValueError(f"{path}: empty file, expected a header row")
-        rows = [r for r in reader if len(r) == len(header)]  # a half-written last row is skipped
+        repeated = sorted({name for name in header if header.count(name) > 1})
+        if repeated:
+            raise ValueError(f"{path}: header names column(s) {repeated} more than once")
+        x_col = header.index(x) if x in header else None
+        rows: list[list[float]] = []
+        last_x, last_x_cell, last_x_line = -np.inf, "", 0
+        for cells in reader:
+            line = reader.line_num
+            if not cells:  # a blank line holds no row
+                continue
+            if len(cells) != len(header):
+                problems.append(f"line {line}: {len(cells)} cells, the header has {len(header)}: row dropped")
+                continue
+            if x_col is not None:
+                value, problem = _to_float(cells[x_col])
+                if problem or cells[x_col] == "":
+                    problems.append(f"line {line}: {x} cell {problem or 'is empty'}: row dropped")
+                    continue
+                if value <= last_x:
+                    how = "repeats" if value == last_x else "is below"
+                    problems.append(f"line {line}: {x} {cells[x_col]} {how} {x} {last_x_cell} of line "
+                                    f"{last_x_line}: row dropped")
+                    continue
+                last_x, last_x_cell, last_x_line = value, cells[x_col], line
+            values = []
+            for name, cell in zip(header, cells):
+                value, problem = _to_float(cell)
+                if problem:
+                    problems.append(f"line {line}: {name} cell {problem}: read as missing")
+                values.append(value)
+            rows.append(values)
+    except csv.Error as err:
+        raise ValueError(f"{path}, line {reader.line_num}: not a CSV file ({err})") from None
+    if unfinished:
+        problems.append(unfinished)
+    _warn(path, problems, len(rows))
+    table = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    return {name: table[:, i] for i, name in enumerate(header)}
 
-    def to_float(cell: str) -> float:
-        try:
-            return float(cell) if cell != "" else np.nan
-        except ValueError:
-            return np.nan
 
-    return {name: np.array([to_float(r[i]) for r in rows], dtype=float) for i, name in enumerate(header)}
+def _to_float(cell: str) -> tuple[float, str | None]:
+    """(value, problem): empty = NaN without a problem; text, NaN and inf are problems."""
+    if cell == "":
+        return np.nan, None
+    try:
+        value = float(cell)
+    except ValueError:
+        return np.nan, f"{cell!r} is not a number"
+    if not np.isfinite(value):
+        return np.nan, f"{cell!r} is not finite"
+    return value, None
+
+
+def _warn(path, problems: list[str], kept: int) -> None:
+    for problem in problems[:MAX_WARNINGS_PER_FILE]:
+        print(f"daqn-plot: warning: {path}, {problem}", file=sys.stderr)
+    if len(problems) > MAX_WARNINGS_PER_FILE:
+        print(f"daqn-plot: warning: {path}: {len(problems) - MAX_WARNINGS_PER_FILE} more problem(s) not shown "
+              f"({kept} rows kept)", file=sys.stderr)
 
 
 def read_run_identity(run_dir: str | Path) -> tuple[str, int | None, str | None]:
@@ -126,12 +201,12 @@ def _as_int(value) -> int | None:
         return None
 
 
-def load_runs(dirs: Sequence[str | Path]) -> list[Run]:
-    """Find and read every run below ``dirs``."""
+def load_runs(dirs: Sequence[str | Path], x: str = "frames") -> list[Run]:
+    """Find and read every run below ``dirs`` (rows checked for increasing ``x``)."""
     runs = []
     for metrics_path in find_metrics_files(dirs):
         agent, seed, env = read_run_identity(metrics_path.parent)
-        runs.append(Run(metrics_path.parent, agent, seed, env, read_metrics(metrics_path)))
+        runs.append(Run(metrics_path.parent, agent, seed, env, read_metrics(metrics_path, x)))
     return runs
 
 
@@ -207,7 +282,7 @@ def plot_runs(
         raise ValueError(f"group_by must be one of {list(GROUP_KEYS)}, got {group_by!r}")
     if spread not in ("minmax", "std", "none"):
         raise ValueError(f"spread must be 'minmax', 'std' or 'none', got {spread!r}")
-    runs = load_runs(dirs)
+    runs = load_runs(dirs, x)
     missing_x = [str(r.path) for r in runs if x not in r.columns]
     if missing_x:
         raise ValueError(f"x column {x!r} missing from metrics.csv in: {', '.join(missing_x)}")

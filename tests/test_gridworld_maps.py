@@ -1,4 +1,5 @@
 """Map and sector parsing: the original DAQN files, the project's own maps, and bad input."""
+import os
 from pathlib import Path
 
 import numpy as np
@@ -137,8 +138,88 @@ def test_sector_errors(tmp_path, sector_text, line, fragment):
 
 
 def test_missing_file_is_a_clear_error(tmp_path):
-    with pytest.raises(FileNotFoundError, match="nope.txt"):
+    with pytest.raises(FileNotFoundError, match="map file not found: .*nope.txt"):
         parse_map(tmp_path / "nope.txt")
+    with pytest.raises(FileNotFoundError, match="sector file not found: .*nope_abs.txt"):
+        parse_sectors(tmp_path / "nope_abs.txt", parse_map(write(tmp_path, GOOD)))
+
+
+def test_directory_is_not_a_map_file(tmp_path):
+    (tmp_path / "maps").mkdir()
+    with pytest.raises(MapFormatError, match="is a directory, not a map file") as err:
+        parse_map(tmp_path / "maps")
+    assert err.value.path == str(tmp_path / "maps")
+    with pytest.raises(MapFormatError, match="is a directory, not a sector file"):
+        parse_sectors(tmp_path / "maps", parse_map(write(tmp_path, GOOD)))
+
+
+@pytest.mark.parametrize(
+    "data, line, fragment",
+    [
+        (b"0 0 3 3\n111\n1S1\n1\xe91\n", 4, "is not UTF-8 text (byte 0xe9 at offset 17)"),  # Latin-1
+        (b"\x89PNG\r\n\x1a\n\x00\x00", 3, "looks binary, not a map file (NUL byte at offset 8)"),
+        (b"\xff\xfe0\x00 \x000\x00", 1, "looks binary"),  # UTF-16
+    ],
+)
+def test_binary_or_non_utf8_file_names_file_and_byte(tmp_path, data, line, fragment):
+    path = tmp_path / "m.txt"
+    path.write_bytes(data)
+    with pytest.raises(MapFormatError) as err:
+        parse_map(path)
+    assert str(err.value).startswith(f"{path}, line {line}: ") and fragment in str(err.value)
+
+
+def test_utf8_bom_is_not_a_cell(tmp_path):
+    path = tmp_path / "m.txt"
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    assert parse_map(path).start_cell == (1, 1)
+
+
+@pytest.mark.skipif(not Path("/proc/self/mem").is_file(), reason="needs Linux /proc")
+def test_file_whose_read_fails_is_a_map_format_error():
+    # /proc/self/mem is a regular file whose read at offset 0 fails with EIO, even for root
+    with pytest.raises(MapFormatError, match="/proc/self/mem: cannot be read: Input/output error"):
+        parse_map("/proc/self/mem")
+
+
+def test_unreadable_file_names_file_and_reason(tmp_path):
+    path = write(tmp_path, GOOD)
+    path.chmod(0)
+    try:
+        if os.access(path, os.R_OK):  # root (tests run as root in CI) reads it anyway
+            pytest.skip("running with permission to read a mode-000 file")
+        with pytest.raises(MapFormatError, match=f"{path}: cannot be read: Permission denied"):
+            parse_map(path)
+    finally:
+        path.chmod(0o644)
+
+
+@pytest.mark.parametrize(
+    "room0, line, fragment",
+    [
+        # the floor cell right of the start cell (x=2, y=1) marked as a wall
+        ("|||\n|a|\n||b\n", 3, "room (0,0): no sector label at column 3 (cell x=2, y=1), which is floor"),
+        # the start cell itself
+        ("|||\n||a\n||a\n", 3, "room (0,0): no sector label at column 2 (cell x=1, y=1), which is floor"),
+        # the block stops before the last floor row
+        ("|||\n|aa\n", 3, "room (0,0): block ends before row 3, but cell x=2, y=2 is floor"),
+    ],
+)
+def test_unlabelled_floor_cell_is_an_error_naming_room_and_cell(tmp_path, room0, line, fragment):
+    gm = parse_map(write(tmp_path, GOOD))
+    path = write(tmp_path, f"0 0 3 3\n{room0}\n1 0 3 3\n|||\naa|\n|||\n\n0 1 3 3\nG\n", "s.txt")
+    with pytest.raises(MapFormatError) as err:
+        parse_sectors(path, gm)
+    assert str(err.value).startswith(f"{path}, line {line}: ") and fragment in str(err.value)
+
+
+def test_keys_and_doors_need_a_sector_but_traps_do_not(tmp_path):
+    gm = parse_map(write(tmp_path, "0 0 4 3\n1111\nSKDT\n1111\n"))
+    assert parse_sectors(write(tmp_path, "0 0 4 3\n||||\naaa|\n||||\n", "ok.txt"), gm).names == [["a"]]
+    with pytest.raises(MapFormatError, match="column 2 \\(cell x=1, y=1\\), which is a key in the map"):
+        parse_sectors(write(tmp_path, "0 0 4 3\n||||\na|||\n||||\n", "key.txt"), gm)
+    with pytest.raises(MapFormatError, match="column 3 \\(cell x=2, y=1\\), which is a door in the map"):
+        parse_sectors(write(tmp_path, "0 0 4 3\n||||\naa||\n||||\n", "door.txt"), gm)
 
 
 def test_draw_map_writes_a_png_per_room_grid(tmp_path):

@@ -125,3 +125,116 @@ def test_clear_error_when_no_metrics(tmp_path, capsys):
     assert main([str(tmp_path / "empty"), "--out", str(tmp_path / "f.png")]) == 2
     assert "no metrics.csv found" in capsys.readouterr().err
     assert not (tmp_path / "f.png").exists()
+
+
+HEADER = "frames,fps,eval_reward,rooms_discovered\n"
+
+
+def write_csv(run_dir, text):
+    """A metrics.csv written as given (the corrupt cases the logger never writes)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "metrics.csv"
+    path.write_text(text)
+    return path
+
+
+def read(path, capsys):
+    from daqn.plot import read_metrics
+
+    columns = read_metrics(path)
+    return columns, capsys.readouterr().err
+
+
+def test_clean_file_with_empty_cells_reads_without_a_word(tmp_path, capsys):
+    write_run(tmp_path / "run", "daqn", 0, "toy_mr", 0.0)  # eval_reward empty every other row
+    columns, err = read(tmp_path / "run" / "metrics.csv", capsys)
+    assert err == ""
+    assert columns["frames"].tolist() == list(range(1000, 10_001, 1000))
+    assert np.isnan(columns["eval_reward"][0]) and columns["eval_reward"][1] == 2.0
+
+
+@pytest.mark.parametrize(
+    "body, kept_frames, warning",
+    [
+        ("1000,1,,0\n3000,1,,0\n2000,1,,0\n4000,1,,0\n", [1000, 3000, 4000],
+         "line 4: frames 2000 is below frames 3000 of line 3: row dropped"),
+        ("1000,1,,0\n2000,1,,0\n2000,1,5,0\n3000,1,,0\n", [1000, 2000, 3000],
+         "line 4: frames 2000 repeats frames 2000 of line 3: row dropped"),
+        ("1000,1,,0\nabc,1,,0\n3000,1,,0\n", [1000, 3000], "line 3: frames cell 'abc' is not a number: row dropped"),
+        ("1000,1,,0\n,1,,0\n3000,1,,0\n", [1000, 3000], "line 3: frames cell is empty: row dropped"),
+        ("1000,1,,0\nnan,1,,0\n3000,1,,0\n", [1000, 3000], "line 3: frames cell 'nan' is not finite: row dropped"),
+        ("1000,1,,0\n2000,1,0\n3000,1,,0,7\n4000,1,,0\n", [1000, 4000],
+         "line 3: 3 cells, the header has 4: row dropped"),
+        ("1000,1,,0\n2000,1,,0\n3000,1,,", [1000, 2000],
+         "line 4: last line has no newline (a run killed mid-write?): row dropped"),
+        ("1000,1,,0\n" + "\0" * 64, [1000],  # a tail of zeros after a power loss
+         "line 3: last line has no newline (a run killed mid-write?): row dropped"),
+    ],
+)
+def test_bad_rows_are_dropped_with_a_warning_naming_file_and_line(tmp_path, capsys, body, kept_frames, warning):
+    path = write_csv(tmp_path / "run", HEADER + body)
+    columns, err = read(path, capsys)
+    assert f"daqn-plot: warning: {path}, {warning}" in err.splitlines()
+    assert columns["frames"].tolist() == kept_frames
+    assert all(len(v) == len(kept_frames) for v in columns.values())
+
+
+def test_bad_metric_cells_are_read_as_missing_with_a_warning(tmp_path, capsys):
+    path = write_csv(tmp_path / "run", HEADER + "1000,1,nan,0\n2000,1,inf,x\n3000,1,4,2\n")
+    columns, err = read(path, capsys)
+    assert err.splitlines() == [
+        f"daqn-plot: warning: {path}, line 2: eval_reward cell 'nan' is not finite: read as missing",
+        f"daqn-plot: warning: {path}, line 3: eval_reward cell 'inf' is not finite: read as missing",
+        f"daqn-plot: warning: {path}, line 3: rooms_discovered cell 'x' is not a number: read as missing",
+    ]
+    assert columns["frames"].tolist() == [1000, 2000, 3000]
+    assert np.isnan(columns["eval_reward"][:2]).all() and columns["eval_reward"][2] == 4.0
+    assert np.isnan(columns["rooms_discovered"][1])
+
+
+def test_many_problems_are_summed_up(tmp_path, capsys):
+    path = write_csv(tmp_path / "run", HEADER + "9000,1,,0\n" + "".join(f"{f},1,,0\n" for f in range(1000, 9000, 1000)))
+    columns, err = read(path, capsys)
+    lines = err.splitlines()
+    assert len(lines) == 6 and lines[-1] == f"daqn-plot: warning: {path}: 3 more problem(s) not shown (1 rows kept)"
+    assert columns["frames"].tolist() == [9000]
+
+
+@pytest.mark.parametrize(
+    "data, fragment",
+    [
+        (b"", "empty file, expected a header row"),
+        (b"frames,fps,fps\n1000,1,2\n", "header names column(s) ['fps'] more than once"),
+        (b"frames,fps\n1000,\xe9\n", "not UTF-8 text (byte at offset 16)"),
+        (b'frames,fps\n1000,"' + b"9" * 200_000 + b'"\n', "line 2: not a CSV file (field larger than field limit"),
+    ],
+)
+def test_unreadable_files_are_refused_naming_them(tmp_path, capsys, data, fragment):
+    from daqn.plot import read_metrics
+
+    path = tmp_path / "run" / "metrics.csv"
+    path.parent.mkdir()
+    path.write_bytes(data)
+    with pytest.raises(ValueError) as err:
+        read_metrics(path)
+    assert str(err.value).startswith(str(path)) and fragment in str(err.value)
+    assert main([str(tmp_path), "--out", str(tmp_path / "f.png")]) == 2
+    assert f"daqn-plot: error: {path}" in capsys.readouterr().err
+    assert not (tmp_path / "f.png").exists()
+
+
+def test_file_without_frames_column_is_refused(tmp_path, capsys):
+    path = write_csv(tmp_path / "run", "step,eval_reward\n1,2\n")
+    assert main([str(tmp_path), "--out", str(tmp_path / "f.png")]) == 2
+    err = capsys.readouterr().err
+    assert "x column 'frames' missing" in err and str(path.parent) in err
+
+
+def test_cli_warns_and_still_draws_a_corrupt_run(multirun, tmp_path, capsys):
+    bad = multirun / "2026-12-14" / "12-00-00" / "0" / "metrics.csv"
+    bad.write_text(bad.read_text() + "5000,500,99,0\n")  # a resumed run that was not truncated
+    out = tmp_path / "fig.png"
+    assert main([str(multirun), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"daqn-plot: warning: {bad}, line 12: frames 5000 is below frames 10000 of line 11: row dropped" in err
+    assert out.is_file()

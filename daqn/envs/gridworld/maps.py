@@ -9,10 +9,12 @@ A body that is the single line ``G`` marks the goal room. Rows missing at the bo
 are floor that cannot be reached (the engine treats them as blocked).
 
 A sector file has the same headers; ``|`` marks a wall cell, any other character labels the
-sector of the cell. Each label must be one 4-connected region of its room. A line ``G`` in a
-sector block is ignored (the original marks the goal room that way).
+sector of the cell. Each label must be one 4-connected region of its room, and every cell the
+agent can stand on (floor, start, key, door; not traps, which send it back) of a non-goal room
+needs a label. A line ``G`` in a sector block is ignored (the original marks the goal room that way).
 
-Every error raises :class:`MapFormatError` naming the file, the line and what is wrong.
+Every error raises :class:`MapFormatError` naming the file, the line and what is wrong; so do a
+directory, an unreadable, binary or non-UTF-8 file. Only a missing file is a FileNotFoundError.
 """
 from __future__ import annotations
 
@@ -128,11 +130,31 @@ def _parse_header(path: Path, number: int, header: str) -> tuple[int, int, int, 
     return x, y, w, h
 
 
-def _read(path) -> tuple[Path, str]:
+def _read(path, kind: str = "map file") -> tuple[Path, str]:
+    """The file's text; anything that is not a readable UTF-8 text file fails here, naming it.
+
+    A missing file stays a FileNotFoundError (callers and tests rely on it); a directory, an
+    unreadable, binary or non-UTF-8 file is a :class:`MapFormatError`, so that a wrong path in
+    a config is reported as such and not as a bare OSError or UnicodeDecodeError.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"map file not found: {path}")
-    return path, path.read_text()
+    if path.is_dir():
+        raise MapFormatError(path, None, f"is a directory, not a {kind}")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{kind} not found: {path}") from None
+    except OSError as err:
+        raise MapFormatError(path, None, f"cannot be read: {err.strerror or err}") from None
+    if b"\0" in data:
+        offset = data.index(b"\0")
+        line = data.count(b"\n", 0, offset) + 1
+        raise MapFormatError(path, line, f"looks binary, not a {kind} (NUL byte at offset {offset})")
+    try:
+        return path, data.decode("utf-8-sig")  # -sig: a BOM from a Windows editor is not a cell
+    except UnicodeDecodeError as err:
+        line = data.count(b"\n", 0, err.start) + 1
+        raise MapFormatError(path, line, f"is not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start})") from None
 
 
 def parse_map(path) -> GridMap:
@@ -202,12 +224,35 @@ def _is_connected(mask: np.ndarray) -> bool:
     return len(seen) == int(mask.sum())
 
 
+# Cells the agent can stand on: a trap sends it back, a wall or an unreachable cell never admits it.
+_STANDABLE = {FLOOR: "floor", KEY: "a key", DOOR: "a door"}
+
+
+def _check_floor_labelled(path: Path, room: Room, labels: np.ndarray, row_lines: list[int]) -> None:
+    """Every cell the agent can stand on needs a sector: else the run dies on sector -1 hours later."""
+    if room.is_goal:  # entering it ends the episode
+        return
+    ys, xs = np.nonzero(np.isin(room.cells, list(_STANDABLE)) & (labels < 0))
+    if not len(ys):
+        return
+    cy, cx = int(ys[0]), int(xs[0])
+    x, y = room.xy
+    kind = _STANDABLE[int(room.cells[cy, cx])]
+    more = f" (and {len(ys) - 1} more in this room)" if len(ys) > 1 else ""
+    if cy < len(row_lines):
+        raise MapFormatError(path, row_lines[cy], f"room ({x},{y}): no sector label at column {cx + 1} "
+                             f"(cell x={cx}, y={cy}), which is {kind} in the map{more}")
+    raise MapFormatError(path, row_lines[-1] if row_lines else None,
+                         f"room ({x},{y}): block ends before row {cy + 1}, but cell x={cx}, y={cy} "
+                         f"is {kind} in the map and needs a sector label{more}")
+
+
 def parse_sectors(path, grid_map: GridMap) -> SectorMap:
     """Parses a sector file and checks it against ``grid_map`` (same rooms, labels off walls).
 
     Blocks may come in any order; they are matched to the map's rooms by their ``X Y``.
     """
-    path, text = _read(path)
+    path, text = _read(path, "sector file")
     room_index = grid_map.room_index
     labels = [np.full((room.height, room.width), -1, np.int64) for room in grid_map.rooms]
     names: list[list[str] | None] = [None] * len(grid_map.rooms)
@@ -244,6 +289,7 @@ def parse_sectors(path, grid_map: GridMap) -> SectorMap:
             if not _is_connected(labels[r] == i):
                 raise MapFormatError(path, first_seen_line[(r, char)], f"sector {char!r} of room ({x},{y}) is not one 4-connected region")
         names[r] = order
+        _check_floor_labelled(path, room, labels[r], [n for n, _ in rows] or [header_no])
     missing = [grid_map.rooms[r].xy for r, n in enumerate(names) if n is None]
     if missing:
         raise MapFormatError(path, None, f"no sector block for map rooms {missing}")
