@@ -138,23 +138,41 @@ class FrameRing:
         out = pixels.index_select(0, slots)  # ~10x faster than advanced indexing for uint8 rows
         return out.view(*serials.shape, *self.frame_shape)
 
+    @property
+    def filled(self) -> int:
+        """Slots written at least once: ``min(written, capacity)`` (slots ``0 .. filled - 1``)."""
+        return min(self.written, self.capacity)
+
     def nbytes(self) -> int:
-        """Bytes held by the frame and link tensors."""
+        """Bytes held by the frame and link tensors (the whole preallocated ring)."""
         return sum(t.numel() * t.element_size() for t in self._data.values(True, True))
 
+    def state_nbytes(self) -> int:
+        """Bytes of the tensors :meth:`state_dict` saves (the :attr:`filled` slots)."""
+        return self.nbytes() // self.capacity * self.filled
+
     def state_dict(self) -> dict:
+        """The written slots only (all of them once the ring has wrapped): a checkpoint grows
+        with the frames seen, not with the capacity. Slots past ``filled`` are never read."""
+        n = self.filled
         return {
             "written": self.written,
-            "pixels": self._data["pixels"].clone(),
-            "prev_delta": self._data["prev_delta"].clone(),
+            "pixels": self._data["pixels"][:n].clone(),  # clone: a view would save the whole ring
+            "prev_delta": self._data["prev_delta"][:n].clone(),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        if tuple(state["pixels"].shape) != (self.capacity, *self.frame_shape):
+        """Loads :meth:`state_dict`'s written slots, or a whole ring (checkpoints written before
+        the state was trimmed)."""
+        written = int(state["written"])
+        n = state["pixels"].shape[0]
+        if (tuple(state["pixels"].shape[1:]) != self.frame_shape
+                or n not in (min(written, self.capacity), self.capacity)
+                or tuple(state["prev_delta"].shape) != (n,)):
             raise ValueError(
                 f"FrameRing.load_state_dict: saved frames {tuple(state['pixels'].shape)} do not "
                 f"match capacity {self.capacity} and frame shape {self.frame_shape}"
             )
-        self._data["pixels"].copy_(state["pixels"])
-        self._data["prev_delta"].copy_(state["prev_delta"])
-        self.written = int(state["written"])
+        self._data["pixels"][:n].copy_(state["pixels"])
+        self._data["prev_delta"][:n].copy_(state["prev_delta"])
+        self.written = written

@@ -466,19 +466,33 @@ class OptionReplayBuffer:
         return torch.unique(self.column("option").long())
 
     def nbytes(self) -> int:
-        """Bytes of all storage tensors (frame ring + transition metadata)."""
-        total = self._frames.nbytes()
+        """Bytes of the tensors :meth:`state_dict` saves: the written frame-ring slots, the
+        committed transition rows and the pending ones. It grows with the data, not with the
+        capacity (all of it once the rings are full); the agents compare it with
+        ``checkpoint.replay_max_bytes``."""
+        total = self._frames.state_nbytes()
         if len(self._rb) > 0:
-            total += sum(
-                t.numel() * t.element_size()
-                for t in self._rb.storage._storage.values(True, True)
-            )
+            row = self._rb.storage[:1]  # bytes of one row, times the rows saved
+            total += len(self._rb) * sum(t.numel() * t.element_size() for t in row.values(True, True))
+        total += sum(t.numel() * t.element_size()
+                     for chunks in self._pending for chunk in chunks for t in chunk.values())
         return total
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
+        """The buffer's state, trimmed to the data: TorchRL's replay state with its storage cut to
+        the ``len(self)`` committed rows (rows ``0 .. len - 1``: the whole storage once the ring
+        has wrapped), the frame ring's written slots, the streams' pending runs."""
+        transitions = self._rb.state_dict()
+        storage = transitions["_storage"]
+        n = len(self._rb)
+        if storage["initialized"]:
+            # clone: a view of the rows would save the whole preallocated column
+            rows = self._rb.storage[:n].clone()
+            transitions = {**transitions, "_storage": {**storage, "_storage": rows.state_dict()}}
         return {
-            "transitions": self._rb.state_dict(),
+            "transitions": transitions,
+            "transition_rows": n,  # rows saved in transitions' storage (absent: all capacity rows)
             "frames": self._frames.state_dict(),
             "last_serial": list(self._last_serial),
             "pending": [[dict(chunk) for chunk in chunks] for chunks in self._pending],
@@ -489,7 +503,23 @@ class OptionReplayBuffer:
             },
         }
 
+    def _padded_storage(self, storage: dict, rows: int) -> dict:
+        """TorchRL's storage state with the ``rows`` saved rows put back into ``capacity`` rows
+        (the storage is preallocated: the writer writes past the rows saved)."""
+        saved = TensorDict().load_state_dict(storage["_storage"], strict=False)
+        if saved.batch_size[:1] != torch.Size([rows]):
+            raise ValueError(
+                f"OptionReplayBuffer.load_state_dict: checkpoint holds {tuple(saved.batch_size)} "
+                f"transition rows, its transition_rows says {rows}"
+            )
+        full = saved.apply(lambda t: t.new_zeros((self.capacity, *t.shape[1:])),
+                           batch_size=[self.capacity])
+        full[:rows] = saved
+        return {**storage, "_storage": full.state_dict()}
+
     def load_state_dict(self, state: dict) -> None:
+        """Loads :meth:`state_dict`, trimmed or not (checkpoints written before the state was
+        trimmed hold every preallocated row and slot)."""
         cfg = state["config"]
         mine = {
             "capacity": self.capacity, "obs_shape": self.obs_shape,
@@ -504,7 +534,20 @@ class OptionReplayBuffer:
                     f"OptionReplayBuffer.load_state_dict: checkpoint {key}={cfg[key]} "
                     f"does not match this buffer's {key}={value}"
                 )
-        self._rb.load_state_dict(state["transitions"])
+        transitions = state["transitions"]
+        storage = transitions["_storage"]
+        if "transition_rows" in state and storage["initialized"]:
+            transitions = {**transitions,
+                           "_storage": self._padded_storage(storage, int(state["transition_rows"]))}
+        self._rb.load_state_dict(transitions)
+        rng = transitions.get("_rng")
+        if rng is not None:
+            # TorchRL restores its generator as a new object: share ours again (_sample_intact
+            # draws from it too), at the saved state
+            if self._generator is None:
+                self._generator = torch.Generator()
+            self._generator.set_state(rng[0])
+            self._rb.set_rng(self._generator)
         self._frames.load_state_dict(state["frames"])
         self._last_serial = list(state["last_serial"])
         self._pending = [[dict(chunk) for chunk in chunks] for chunks in state["pending"]]
