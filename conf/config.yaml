@@ -30,6 +30,13 @@ collector:
   frames_per_batch: 32
 
 hydra:
+  # daqn.run_dir writes .hydra/ itself once the run directory passed its checks, and the log file
+  # opens on its first record: a refused launch leaves the directory as it was
+  output_subdir: null
+  job_logging:
+    handlers:
+      file:
+        delay: true
   run:
     dir: outputs/${env.name}/${agent.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

@@ -1,6 +1,15 @@
-"""Atomic checkpoints: a run killed at any moment leaves either the old or the new file, never half."""
+"""Checkpoints that are atomic, self-checking and kept in two generations.
+
+A run killed at any moment leaves either the old or the new file, never half (a temporary file,
+fsync, rename). Each file ends with a 40-byte trailer, ``DAQNSHA2`` and the SHA-256 of what
+precedes it, so bytes damaged on disk are found on load instead of being resumed and copied
+into every later checkpoint; ``torch.load`` reads the file as it is (zip readers ignore the
+trailer). On each save the file it replaces stays beside it as ``checkpoint.prev.pt``, so a
+damaged newest file still leaves a good one.
+"""
 from __future__ import annotations
 
+import hashlib
 import os
 import random
 import signal
@@ -10,7 +19,17 @@ from typing import Any
 import numpy as np
 import torch
 
+from daqn.errors import UsageError
+
 CHECKPOINT_NAME = "checkpoint.pt"
+PREVIOUS_NAME = "checkpoint.prev.pt"
+TRAILER_MAGIC = b"DAQNSHA2"
+TRAILER_SIZE = len(TRAILER_MAGIC) + hashlib.sha256().digest_size
+_READ_CHUNK = 1 << 24
+
+
+class CheckpointCorruptError(UsageError):
+    """A checkpoint whose bytes do not match the checksum written with them."""
 
 
 def rng_state() -> dict:
@@ -28,68 +47,163 @@ def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
 
 
-def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save`` to a temporary file in the same folder, fsync it, then rename over ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    dir_fd = os.open(path.parent, os.O_RDONLY)
+class _HashingWriter:
+    """A binary file that hashes what is written through it (``torch.save`` writes sequentially)."""
+
+    def __init__(self, file):
+        self.file = file
+        self.sha = hashlib.sha256()
+
+    def write(self, data) -> int:
+        self.sha.update(data)
+        return self.file.write(data)
+
+    def flush(self) -> None:
+        self.file.flush()
+
+
+def _fsync_dir(folder: Path) -> None:
+    dir_fd = os.open(folder, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def save_atomic(obj: Any, path: str | os.PathLike, previous: str | os.PathLike | None = None) -> Path:
+    """``torch.save`` + checksum trailer to a temporary file, fsync, then rename over ``path``.
+
+    With ``previous``, the file at ``path`` (if any) is kept there first, as a hard link, so a
+    checkpoint exists at ``path`` at every moment.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            writer = _HashingWriter(f)
+            torch.save(obj, writer)
+            f.write(TRAILER_MAGIC + writer.sha.digest())
+            f.flush()
+            os.fsync(f.fileno())
+        if previous is not None and path.exists():
+            keep = path.with_name(f".{Path(previous).name}.tmp-{os.getpid()}")
+            keep.unlink(missing_ok=True)
+            try:
+                os.link(path, keep)
+            except OSError:  # a file system without hard links: copy the bytes instead
+                keep.write_bytes(path.read_bytes())
+            os.replace(keep, previous)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
     return path
 
 
-def load(path: str | os.PathLike) -> Any:
+def verify(path: str | os.PathLike) -> bool | None:
+    """True: the checksum matches; False: the file is damaged; None: written without a checksum
+    (daqn before 2026-12-17). ``FileNotFoundError`` when there is no file."""
+    path = Path(path)
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        if size < TRAILER_SIZE:
+            return False
+        f.seek(size - TRAILER_SIZE)
+        trailer = f.read(TRAILER_SIZE)
+        if not trailer.startswith(TRAILER_MAGIC):
+            # an old checkpoint ends in its zip directory's end record
+            f.seek(max(size - 22 - 0xFFFF, 0))
+            return None if b"PK\x05\x06" in f.read() else False
+        f.seek(0)
+        sha, left = hashlib.sha256(), size - TRAILER_SIZE
+        while left:
+            chunk = f.read(min(_READ_CHUNK, left))
+            if not chunk:
+                return False
+            sha.update(chunk)
+            left -= len(chunk)
+    return sha.digest() == trailer[len(TRAILER_MAGIC):]
+
+
+def load(path: str | os.PathLike, check: bool = True) -> Any:
+    """The checkpoint at ``path``; with ``check``, a damaged one raises :class:`CheckpointCorruptError`."""
+    if check and verify(path) is False:
+        raise CheckpointCorruptError(f"checkpoint {path} is damaged: its bytes do not match its checksum")
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def load_run(path: str | os.PathLike) -> tuple[Path, Any]:
     """``(checkpoint path, checkpoint)`` of a run directory or a checkpoint file (the tools' input);
-    ``FileNotFoundError`` names the path when there is none."""
+    ``FileNotFoundError`` names the path when there is none, a damaged file raises
+    :class:`CheckpointCorruptError`."""
     path = Path(path)
     if path.is_dir():
-        path = path / CHECKPOINT_NAME
+        return path / CHECKPOINT_NAME, Checkpointer(path).load()
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     return path, load(path)
 
 
 def load_run_or_exit(parser, path: str | os.PathLike) -> tuple[Path, Any]:
-    """:func:`load_run` for a command-line tool: no checkpoint there is the tool's usage error."""
+    """:func:`load_run` for a command-line tool: no checkpoint, or a damaged one, is the tool's
+    usage error."""
     try:
         return load_run(path)
-    except FileNotFoundError as err:
+    except (FileNotFoundError, CheckpointCorruptError) as err:
         parser.error(str(err))
 
 
 class Checkpointer:
-    """Writes ``RUN_DIR/checkpoint.pt`` atomically; stale temporary files are removed on start."""
+    """``RUN_DIR/checkpoint.pt``, written atomically, and the one before it, ``checkpoint.prev.pt``."""
 
     def __init__(self, run_dir: str | os.PathLike):
         self.run_dir = Path(run_dir)
         self.path = self.run_dir / CHECKPOINT_NAME
-        for stale in self.run_dir.glob(f".{CHECKPOINT_NAME}.tmp-*"):
-            stale.unlink(missing_ok=True)
+        self.previous_path = self.run_dir / PREVIOUS_NAME
+
+    def remove_stale(self) -> None:
+        """Delete the temporary files of a save that was killed."""
+        for name in (CHECKPOINT_NAME, PREVIOUS_NAME):
+            for stale in self.run_dir.glob(f".{name}.tmp-*"):
+                stale.unlink(missing_ok=True)
 
     def exists(self) -> bool:
         return self.path.exists()
 
     def save(self, state: dict) -> Path:
-        return save_atomic(state, self.path)
+        return save_atomic(state, self.path, previous=self.previous_path)
 
     def load(self) -> dict:
+        """The newest checkpoint, verified. A damaged one is refused, naming the good one kept
+        beside it (if any): nothing is chosen for the user."""
         if not self.path.exists():
+            hint = ""
+            if self.previous_path.exists():
+                hint = f" ({self.previous_path.name} is there: {self._describe_previous()})"
             raise FileNotFoundError(
-                f"resume=true but no checkpoint at {self.path}; point hydra.run.dir at the run to resume"
+                f"no checkpoint at {self.path}{hint}; point hydra.run.dir at the run to resume"
             )
-        return load(self.path)
+        try:
+            return load(self.path)
+        except CheckpointCorruptError as err:
+            raise CheckpointCorruptError(f"{err}. {self._describe_previous()}") from None
+
+    def last_good(self) -> Path | None:
+        """The newest of the two files that passes its checksum (or has none to check)."""
+        for path in (self.path, self.previous_path):
+            if path.exists() and verify(path) is not False:
+                return path
+        return None
+
+    def _describe_previous(self) -> str:
+        if not self.previous_path.exists():
+            return "No earlier checkpoint is kept; start the run again in a new directory"
+        if verify(self.previous_path) is False:
+            return f"The earlier checkpoint {self.previous_path} is damaged too"
+        frames = load(self.previous_path, check=False).get("frames")
+        return (f"The earlier checkpoint {self.previous_path} (frame {frames}) is intact: move it over "
+                f"{self.path.name} to resume from there")
 
 
 class StopRequest:

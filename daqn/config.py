@@ -11,6 +11,8 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from daqn.errors import ConfigError
+
 
 # --------------------------------------------------------------------------- env
 @dataclass
@@ -219,6 +221,91 @@ def saved_run_config(saved: dict) -> DictConfig:
                              else BaselineAgentConfig)
     base["env"] = defaults(AtariEnvConfig if "frame_skip" in env else GridEnvConfig)
     return OmegaConf.merge(OmegaConf.create(base), OmegaConf.create(known(saved, base)))
+
+
+# dotted key -> (test, what the value must be); keys absent from a config (another agent or env
+# kind) are skipped. None passes where the schema allows it (Optional).
+_AT_LEAST_1 = (lambda v: v >= 1, "an integer >= 1")
+_AT_LEAST_0 = (lambda v: v >= 0, "a number >= 0")
+_POSITIVE = (lambda v: v > 0, "a number > 0")
+_UNIT = (lambda v: 0 <= v <= 1, "a number in [0, 1]")
+DOMAINS = {
+    "total_frames": _AT_LEAST_1, "seed": (lambda v: 0 <= v < 2**32, "an integer in [0, 2**32)"),
+    "collector.num_envs": _AT_LEAST_1, "collector.frames_per_batch": _AT_LEAST_1,
+    "eval.every_frames": _AT_LEAST_1, "eval.frames": _AT_LEAST_1, "eval.epsilon": _UNIT,
+    "logger.every_frames": _AT_LEAST_1, "logger.graph_every_frames": _AT_LEAST_1,
+    "logger.video_frames": _AT_LEAST_1,
+    "checkpoint.every_frames": _AT_LEAST_1, "checkpoint.replay_max_bytes": _AT_LEAST_0,
+    "checkpoint.replay_max_bytes_on_stop": _AT_LEAST_0,
+    "env.step_cap": _AT_LEAST_1, "env.lives": _AT_LEAST_1, "env.max_steps": _AT_LEAST_1,
+    "env.repeat_action_probability": _UNIT, "env.frame_skip": _AT_LEAST_1, "env.noop_max": _AT_LEAST_0,
+    "env.frame_stack": _AT_LEAST_1, "env.max_episode_frames": _AT_LEAST_1,
+    "agent.planner.m": _AT_LEAST_1, "agent.planner.n_explore": _AT_LEAST_0, "agent.planner.gamma": _UNIT,
+    "agent.planner.vi_tol": _POSITIVE, "agent.planner.eval_fraction": _UNIT,
+    "agent.planner.success_window": _AT_LEAST_1, "agent.planner.min_epsilon": _UNIT,
+    "agent.planner.m_weak": _AT_LEAST_1, "agent.planner.weak_success": _UNIT,
+    "agent.planner.novel_tries": _AT_LEAST_0,
+    "agent.network.head_capacity": _AT_LEAST_1, "agent.network.hidden": _AT_LEAST_1,
+    "agent.replay.capacity": _AT_LEAST_1, "agent.optim.lr": _POSITIVE,
+    "agent.learner.batch_size": _AT_LEAST_1, "agent.learner.update_every": _AT_LEAST_1,
+    "agent.learner.learning_starts": _AT_LEAST_0, "agent.learner.target_update_every": _AT_LEAST_1,
+    "agent.learner.grad_clip": _POSITIVE, "agent.learner.gamma": _UNIT, "agent.learner.beta": _UNIT,
+    "agent.learner.action_gap": _UNIT, "agent.relabel_fraction": _UNIT, "agent.success_fraction": _UNIT,
+    "agent.epsilon_start": _UNIT, "agent.epsilon_end": _UNIT, "agent.epsilon_frames": _AT_LEAST_1,
+    "agent.eval_epsilon": _UNIT, "agent.intrinsic_beta": _AT_LEAST_0,
+}
+
+# what a resume may change: how long, how often it is evaluated, logged and saved, where it runs,
+# and room for more L0 heads (a run stopped by HeadCapacityError resumes with a larger value)
+MAY_CHANGE_ON_RESUME = ("total_frames", "resume", "progress", "device", "stop_at_eval_reward",
+                        "agent.network.head_capacity", "eval.", "logger.", "checkpoint.")
+
+
+def _flatten(values: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(values, dict):
+        flat = {}
+        for key, value in values.items():
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        return flat or {prefix[:-1]: {}}
+    return {prefix[:-1]: values}
+
+
+def validate(cfg: DictConfig) -> None:
+    """Refuse any numeric key outside its domain (:data:`DOMAINS`), naming the key and the value.
+
+    Why: ``total_frames=0`` wrote a 126 MB checkpoint of nothing and ``collector.num_envs=0``
+    failed deep in TorchRL; a bad value should stop the run before it touches the run directory.
+    """
+    flat = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    bad = []
+    for key, (ok, what) in DOMAINS.items():
+        if key not in flat or flat[key] is None:
+            continue
+        value = flat[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value or not ok(value):
+            bad.append(f"{key}={value!r} (must be {what})")
+    if bad:
+        raise ConfigError("invalid config: " + "; ".join(bad))
+
+
+def resume_differences(saved: dict, requested: DictConfig) -> list[str]:
+    """The keys whose values differ between a checkpoint's config and the one asked for now,
+    outside :data:`MAY_CHANGE_ON_RESUME`, as ``key: saved -> requested`` lines.
+
+    The saved config is first completed with the current schema's defaults
+    (:func:`saved_run_config`), so a key added to daqn since the checkpoint was written counts as
+    changed only when it is set to something other than its default.
+    """
+    before = _flatten(OmegaConf.to_container(saved_run_config(saved), resolve=True))
+    after = _flatten(OmegaConf.to_container(requested, resolve=True))
+    lines = []
+    for key in sorted(set(before) | set(after)):
+        if key in MAY_CHANGE_ON_RESUME or key.startswith(tuple(p for p in MAY_CHANGE_ON_RESUME if p.endswith("."))):
+            continue
+        old, new = before.get(key, "(absent)"), after.get(key, "(absent)")
+        if old != new:
+            lines.append(f"{key}: {old!r} -> {new!r}")
+    return lines
 
 
 def register_configs() -> None:

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from daqn.errors import ConfigError
+
 BACKENDS = ("csv", "tensorboard", "wandb")
 DEFAULT_COLUMNS = (
     "frames",
@@ -152,9 +154,9 @@ class RunLogger:
         backends = (backends,) if isinstance(backends, str) else tuple(backends)
         unknown = [b for b in backends if b not in BACKENDS]
         if unknown:
-            raise ValueError(f"unknown logging backend(s) {unknown}; choose from {list(BACKENDS)}")
+            raise ConfigError(f"unknown logging backend(s) {unknown}; choose from {list(BACKENDS)}")
         if wandb_mode not in ("offline", "online", "disabled"):
-            raise ValueError(f"wandb_mode must be 'offline', 'online' or 'disabled', got {wandb_mode!r}")
+            raise ConfigError(f"wandb_mode must be 'offline', 'online' or 'disabled', got {wandb_mode!r}")
         columns = tuple(columns)
         if not columns or columns[0] != "frames" or len(set(columns)) != len(columns):
             raise ValueError(f"columns must start with 'frames' and have no duplicates, got {list(columns)}")

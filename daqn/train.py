@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
 import sys
+import traceback
 from pathlib import Path
 
 import hydra
@@ -21,11 +23,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from daqn.checkpoint import Checkpointer, StopRequest, rng_state, set_rng_state
+from daqn.checkpoint import StopRequest, rng_state, set_rng_state
 from daqn.config import register_configs
+from daqn.errors import UsageError
 from daqn.logging import DEFAULT_COLUMNS, RunLogger, write_run_info
 from daqn.metrics import EpisodeTracker, RateMeter
 from daqn.planner.planner import HeadCapacityError
+from daqn.run_dir import OpenedRun, open_run
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 # the planner's exploration state last: what a dashboard needs to tell a stuck run from a slow one
@@ -95,8 +99,39 @@ def next_multiple(frames: int, every: int) -> int:
     return (frames // every + 1) * every
 
 
+def user_error(err: BaseException) -> BaseException | None:
+    """The user's mistake behind ``err`` (Hydra's ``instantiate`` wraps what a constructor
+    raised), or None when ``err`` is a bug."""
+    while err is not None:
+        if isinstance(err, (UsageError, FileNotFoundError)):
+            return err
+        err = err.__cause__
+    return None
+
+
 def run(cfg: DictConfig, run_dir: Path) -> dict:
-    """Train one agent in ``run_dir``; returns the final metrics row."""
+    """Train one agent in ``run_dir``; returns the final metrics row.
+
+    The directory is checked and locked first (:func:`daqn.run_dir.open_run`): a refused launch
+    raises :class:`~daqn.errors.UsageError` and leaves it as it was.
+    """
+    opened = open_run(cfg, run_dir)
+    try:
+        return train(cfg, opened)
+    finally:
+        opened.close()
+
+
+def log_traceback(run_dir: Path) -> Path:
+    """Append the exception being handled to ``RUN_DIR/train.log`` (not to the console)."""
+    path = run_dir / "train.log"
+    with open(path, "a") as f:
+        f.write(traceback.format_exc())
+    return path
+
+
+def train(cfg: DictConfig, opened: OpenedRun) -> dict:
+    run_dir, ckpt = opened.run_dir, opened.checkpointer
     seed_everything(cfg.seed)
     flush_denormals()
     device = resolve_device(cfg.device)
@@ -105,6 +140,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     frames_per_step = int(cfg.env.get("frame_skip", 1))
     agent = instantiate(cfg.agent, env=env, device=device, seed=cfg.seed, step_cap=cfg.env.step_cap,
                         _recursive_=False)
+    opened.commit(cfg)  # everything checked: from here on the run directory is written
     logger = RunLogger(
         run_dir, columns=METRIC_COLUMNS, backends=tuple(cfg.logger.backends),
         exp_name=run_dir.name, project=cfg.logger.project,
@@ -113,11 +149,10 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         config=OmegaConf.to_container(cfg, resolve=True),
     )
     write_run_info(run_dir, agent=cfg.agent.name, seed=cfg.seed, env=cfg.env.name)
-    ckpt = Checkpointer(run_dir)
     tracker, meter = EpisodeTracker(), RateMeter()
     frames, eval_reward = 0, math.nan
-    if cfg.resume and ckpt.exists():
-        state = ckpt.load()
+    if opened.state is not None:
+        state = opened.state
         agent.load_state_dict(state["agent"])
         tracker.load_state_dict(state["tracker"])
         set_rng_state(state["rng"])
@@ -128,8 +163,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
             kept = (" with its replay" if "replay" in state["agent"] else
                     " without its replay (over checkpoint.replay_max_bytes: the L0 refills it)")
         print(f"resumed {run_dir} at frame {frames}{kept}")
-    elif cfg.resume:  # killed before its first checkpoint: start over in the same directory
-        logger.truncate_after(0)
+    elif cfg.resume:  # killed before its first checkpoint and metrics row: start over here
         print(f"resume=true but {run_dir} has no checkpoint yet: starting at frame 0")
     meter.frames0 = frames
     next_eval = next_multiple(frames, cfg.eval.every_frames)
@@ -138,15 +172,23 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     next_ckpt = next_multiple(frames, cfg.checkpoint.every_frames)
     next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
 
+    saved = {"frames": None, "whole": False}  # the newest checkpoint's frame and whether it holds the replay
+
     def save_checkpoint(last: bool = False):
+        """A checkpoint at ``frames``; the last one of a run is skipped when a periodic one at the
+        same frame already holds everything (else ``checkpoint.prev.pt`` would be the same state)."""
+        if last and saved["frames"] == frames and saved["whole"]:
+            return
         limit = cfg.checkpoint.replay_max_bytes
         if last:
             limit = max(limit, cfg.checkpoint.replay_max_bytes_on_stop)
+        agent_state = agent.state_dict(replay_max_bytes=limit)
         ckpt.save({
-            "frames": frames, "eval_reward": eval_reward, "agent": agent.state_dict(replay_max_bytes=limit),
+            "frames": frames, "eval_reward": eval_reward, "agent": agent_state,
             "tracker": tracker.state_dict(), "rng": rng_state(),
             "config": OmegaConf.to_container(cfg, resolve=True),
         })
+        saved.update(frames=frames, whole="learner" not in agent_state or "replay" in agent_state)
 
     collector = agent.make_collector(
         env, frames_per_batch=cfg.collector.frames_per_batch,
@@ -194,12 +236,29 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                     break
                 if stop.received:
                     break
-        except (FloatingPointError, HeadCapacityError) as err:
+        except (FloatingPointError, HeadCapacityError) as err:  # the state is not worth saving
             bar.close()
             logger.close()
+            good = ckpt.last_good()
             raise SystemExit(
                 f"training stopped at frame {frames}: {err}. The last good checkpoint is kept at "
-                f"{ckpt.path if ckpt.exists() else '(none written yet)'}"
+                f"{good if good else '(none written yet)'}"
+            ) from err
+        except Exception as err:
+            bar.close()
+            log = log_traceback(run_dir)
+            try:
+                save_checkpoint(last=True)
+                saved = f"a last checkpoint is at {ckpt.path}"
+            except Exception as save_err:  # noqa: BLE001 - the first error is the one to report
+                good = ckpt.last_good()
+                saved = f"no last checkpoint ({type(save_err).__name__}: {save_err}); the last good one is {good}"
+            logger.close()
+            if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                raise
+            raise SystemExit(
+                f"training stopped at frame {frames} by {type(err).__name__}: {err}. {saved}; the traceback "
+                f"is in {log}; continue with the same command plus resume=true"
             ) from err
         finally:
             collector.shutdown()
@@ -224,7 +283,14 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _hydra_main(cfg: DictConfig) -> float:
-    summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    try:
+        summary = run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    except Exception as err:
+        mistake = user_error(err)
+        if mistake is None or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"daqn-train: error: {mistake}", file=sys.stderr)
+        sys.exit(2)
     return summary["eval_reward"]
 
 

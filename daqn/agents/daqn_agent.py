@@ -19,6 +19,7 @@ from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
 from daqn.agents.success_replay import SuccessReplay
+from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
 from daqn.planner.planner import RMaxPlanner
 
@@ -90,7 +91,7 @@ class DAQNAgent:
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
         if network.head_init not in HEAD_INITS:
-            raise ValueError(f"agent.network.head_init={network.head_init!r} is unknown; "
+            raise ConfigError(f"agent.network.head_init={network.head_init!r} is unknown; "
                              f"choose one of {', '.join(HEAD_INITS)}")
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction

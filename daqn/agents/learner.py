@@ -14,6 +14,7 @@ from torchrl.objectives import HardUpdate, LossModule
 
 from daqn.agents.optim import CenteredRMSprop
 from daqn.agents.qnet import find_multihead_nets
+from daqn.errors import ConfigError
 
 OPTIMIZER_DEFAULTS = {
     # DQN (Mnih et al., 2015) RMSProp: squared-gradient decay 0.95, min squared gradient 0.01.
@@ -35,7 +36,7 @@ def make_optimizer(params: Iterable, name: str = "rmsprop", lr: float = 2.5e-4, 
     """
     key = str(name).lower()
     if key not in OPTIMIZER_DEFAULTS:
-        raise ValueError(f"make_optimizer: unknown optimizer {name!r}; choose one of {sorted(OPTIMIZER_DEFAULTS)}")
+        raise ConfigError(f"make_optimizer: unknown optimizer {name!r}; choose one of {sorted(OPTIMIZER_DEFAULTS)}")
     if lr <= 0:
         raise ValueError(f"make_optimizer: lr must be > 0, got {lr}")
     cls, defaults = OPTIMIZER_DEFAULTS[key]

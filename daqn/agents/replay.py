@@ -23,6 +23,7 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, Te
 
 from daqn.agents.frame_storage import FrameRing
 from daqn.agents.samplers import OptionBalancedSampler
+from daqn.errors import ConfigError
 
 __all__ = ["OptionReplayBuffer", "discounted_returns"]
 
@@ -170,7 +171,7 @@ class OptionReplayBuffer:
                 raise ValueError("OptionReplayBuffer: storage='memmap' needs a scratch_dir")
             transitions = LazyMemmapStorage(self.capacity, scratch_dir=str(scratch / "transitions"))
         else:
-            raise ValueError(
+            raise ConfigError(
                 f"OptionReplayBuffer: storage must be 'memory' or 'memmap', got {storage!r}"
             )
         if sampler == "uniform":
@@ -178,7 +179,7 @@ class OptionReplayBuffer:
         elif sampler == "option_balanced":
             sampler_obj = OptionBalancedSampler("option")
         else:
-            raise ValueError(
+            raise ConfigError(
                 f"OptionReplayBuffer: sampler must be 'uniform' or 'option_balanced', got {sampler!r}"
             )
         self.sampler_kind = sampler

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daqn.errors import ConfigError
 from daqn.planner.model import FactoredModel, apply_diff, diff_between
 from daqn.planner.value_iteration import ValueIteration
 
@@ -117,10 +118,10 @@ class RMaxPlanner:
             if any(not 0 <= i < num_attributes for i in group):
                 raise ValueError(f"RMaxPlanner: joint attribute group {group} outside 0..{num_attributes - 1}")
         if explore_scope not in EXPLORE_SCOPES:
-            raise ValueError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
+            raise ConfigError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
                              f"{', '.join(EXPLORE_SCOPES)}")
         if epsilon_scope not in EPSILON_SCOPES:
-            raise ValueError(f"RMaxPlanner: epsilon_scope={epsilon_scope!r} is unknown; choose one of "
+            raise ConfigError(f"RMaxPlanner: epsilon_scope={epsilon_scope!r} is unknown; choose one of "
                              f"{', '.join(EPSILON_SCOPES)}")
         self.epsilon_per_start = epsilon_scope == "start_state"
         location = None

@@ -31,6 +31,7 @@ from gymnasium import spaces
 
 from daqn.envs.gridworld.maps import DOOR, KEY, TRAP, parse_map, parse_sectors
 from daqn.envs.gridworld.render import NUM_PLANES, SCREEN_SIZE, FrameRenderer
+from daqn.errors import ConfigError
 
 __all__ = ["GridWorldEnv", "GridState", "MAPS_DIR", "default_map"]
 
@@ -88,7 +89,7 @@ class GridWorldEnv(gym.Env):
     def __init__(self, map_file=None, sector_file=None, obs_mode: str = "grid", lives: int = 1,
                  max_steps: int | None = 10_000, repeat_action_probability: float = 0.0, render_mode=None):
         if obs_mode not in ("grid", "pixels"):
-            raise ValueError(f"GridWorldEnv: obs_mode must be 'grid' or 'pixels', got {obs_mode!r}")
+            raise ConfigError(f"GridWorldEnv: obs_mode must be 'grid' or 'pixels', got {obs_mode!r}")
         if int(lives) < 1:
             raise ValueError(f"GridWorldEnv: lives must be >= 1, got {lives}")
         if max_steps is not None and int(max_steps) < 1:

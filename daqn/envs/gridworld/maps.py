@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from daqn.errors import UsageError
+
 __all__ = [
     "MapFormatError",
     "Room",
@@ -43,7 +45,7 @@ FLOOR, WALL, KEY, DOOR, TRAP, UNREACHABLE = 0, 1, 2, 3, 4, 5
 _CHAR_CODES = {"0": FLOOR, "1": WALL, "K": KEY, "D": DOOR, "T": TRAP, "S": FLOOR}
 
 
-class MapFormatError(ValueError):
+class MapFormatError(UsageError, ValueError):
     """A map or sector file is malformed; the message names file, line and the problem."""
 
     def __init__(self, path, line: int | None, problem: str):

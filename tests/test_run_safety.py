@@ -1,0 +1,171 @@
+"""Nothing lost, nothing mixed: run-directory lock, checks before writes, checkpoint integrity.
+
+Most cases open a real run directory in-process (``daqn.run_dir.open_run``, as ``daqn-train``
+does after Hydra); two go through the real command line for its one-line errors.
+"""
+import hashlib
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli import ENV, REPO, read_metrics, train_cmd  # noqa: E402
+
+from daqn.checkpoint import CheckpointCorruptError, Checkpointer, load, save_atomic, verify  # noqa: E402
+from daqn.config import ConfigError, validate  # noqa: E402
+from daqn.run_dir import RunDirError, open_run  # noqa: E402
+from daqn.train import CONF_DIR, run  # noqa: E402
+
+QUICK = ["eval.every_frames=300", "eval.frames=100", "logger.every_frames=200", "agent.replay.capacity=2000",
+         "agent.learner.learning_starts=200", "checkpoint.every_frames=300", "progress=false"]
+
+
+def config(*overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        return compose("config", overrides=[*QUICK, *overrides])
+
+
+def snapshot(folder: Path) -> dict:
+    """Every file below ``folder`` with its bytes' digest: what 'byte-identical' compares."""
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A finished 900-frame Four Rooms run (two checkpoints: the newest and the previous)."""
+    run_dir = tmp_path_factory.mktemp("runs") / "base"
+    run(config("total_frames=900"), run_dir)
+    return run_dir
+
+
+@pytest.fixture
+def run_copy(trained, tmp_path):
+    target = tmp_path / "run"
+    shutil.copytree(trained, target)
+    return target
+
+
+def test_a_finished_run_keeps_two_verified_checkpoints(trained):
+    assert verify(trained / "checkpoint.pt") is True and verify(trained / "checkpoint.prev.pt") is True
+    assert load(trained / "checkpoint.prev.pt")["frames"] < load(trained / "checkpoint.pt")["frames"]
+    assert (trained / ".hydra" / "config.yaml").is_file()
+
+
+def test_a_second_process_is_refused_while_the_run_dir_is_held(run_copy):
+    first = open_run(config("total_frames=2000", "resume=true"), run_copy)
+    try:
+        first.commit(config("total_frames=2000", "resume=true"))
+        before = snapshot(run_copy)
+        with pytest.raises(RunDirError, match=r"in use by pid \d+ on .* wait for it"):
+            open_run(config("total_frames=2000", "resume=true"), run_copy)
+        assert snapshot(run_copy) == before
+    finally:
+        first.close()
+    open_run(config("total_frames=2000", "resume=true"), run_copy).close()  # released with the holder
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["total_frames=900"], r"already holds a run \(\d+ metrics rows\); pass resume=true"),
+    (["total_frames=900", "resume=true", "seed=5"], r"seed: 0 -> 5"),
+    (["total_frames=900", "resume=true", "agent.planner.m=3", "agent.learner.batch_size=8"],
+     r"agent.learner.batch_size: 32 -> 8; agent.planner.m: 20 -> 3"),
+    (["total_frames=900", "resume=true", "agent=ddqn"], r"agent._target_: .*DAQNAgent' -> .*DDQNAgent'"),
+    (["total_frames=0", "resume=true"], r"total_frames=0 \(must be an integer >= 1\)"),
+])
+def test_refused_launches_leave_the_run_dir_byte_identical(run_copy, overrides, message):
+    before = snapshot(run_copy)
+    with pytest.raises((RunDirError, ConfigError), match=message):
+        open_run(config(*overrides), run_copy)
+    assert snapshot(run_copy) == before
+
+
+def test_resume_may_change_only_the_allowed_keys(run_copy):
+    opened = open_run(config("total_frames=1500", "resume=true", "eval.frames=50", "logger.every_frames=100",
+                             "progress=true", "checkpoint.every_frames=500"), run_copy)
+    opened.close()
+    assert opened.state["frames"] >= 900
+
+
+def test_resume_without_a_checkpoint_never_drops_metrics_rows(run_copy):
+    (run_copy / "checkpoint.pt").unlink()
+    (run_copy / "checkpoint.prev.pt").unlink()
+    rows = read_metrics(run_copy)
+    before = snapshot(run_copy)
+    with pytest.raises(RunDirError, match=rf"{len(rows)} rows in metrics.csv and no checkpoint"):
+        open_run(config("total_frames=900", "resume=true"), run_copy)
+    assert snapshot(run_copy) == before
+
+
+def test_a_damaged_checkpoint_is_refused_naming_the_intact_previous_one(run_copy):
+    path = run_copy / "checkpoint.pt"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01  # one bit, inside the replay's tensors
+    path.write_bytes(bytes(data))
+    previous = load(run_copy / "checkpoint.prev.pt")["frames"]
+    with pytest.raises(CheckpointCorruptError, match=rf"{path} is damaged.*checkpoint.prev.pt \(frame {previous}\) "
+                                                     r"is intact: move it over checkpoint.pt"):
+        open_run(config("total_frames=900", "resume=true"), run_copy)
+    assert Checkpointer(run_copy).last_good() == run_copy / "checkpoint.prev.pt"
+
+
+def test_checksums_tell_damaged_from_old_unchecked_files(tmp_path):
+    save_atomic({"x": torch.arange(1000)}, tmp_path / "new.pt")
+    torch.save({"x": torch.arange(1000)}, tmp_path / "old.pt")  # daqn before checksums
+    assert verify(tmp_path / "new.pt") is True and verify(tmp_path / "old.pt") is None
+    assert torch.equal(torch.load(tmp_path / "new.pt")["x"], torch.arange(1000))  # still a torch file
+    (tmp_path / "cut.pt").write_bytes((tmp_path / "new.pt").read_bytes()[:-100])
+    assert verify(tmp_path / "cut.pt") is False
+    with pytest.raises(CheckpointCorruptError, match="cut.pt is damaged"):
+        load(tmp_path / "cut.pt")
+
+
+@pytest.mark.parametrize("override", [
+    "total_frames=-100", "collector.num_envs=0", "eval.epsilon=1.5", "agent.learner.batch_size=0",
+    "agent.planner.min_epsilon=-0.1", "agent.success_fraction=2", "env.step_cap=0", "checkpoint.every_frames=0",
+])
+def test_every_numeric_key_with_a_domain_is_checked_at_start(override):
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=rf"{key}=\S+ \(must be"):
+        validate(config(override))
+
+
+def test_an_error_in_the_loop_saves_a_last_checkpoint_and_resumes(tmp_path, monkeypatch):
+    from daqn.agents.daqn_agent import DAQNAgent
+
+    calls = {"n": 0}
+    observe = DAQNAgent.observe
+
+    def failing_observe(self, batch):  # a bug that strikes after 20 batches
+        calls["n"] += 1
+        if calls["n"] == 20:
+            raise RuntimeError("injected fault")
+        return observe(self, batch)
+
+    monkeypatch.setattr(DAQNAgent, "observe", failing_observe)
+    with pytest.raises(SystemExit) as stop:
+        run(config("total_frames=5000", "checkpoint.every_frames=100000"), tmp_path)
+    message = str(stop.value)
+    assert "\n" not in message and "by RuntimeError: injected fault" in message
+    assert f"a last checkpoint is at {tmp_path / 'checkpoint.pt'}" in message
+    assert "injected fault" in (tmp_path / "train.log").read_text()  # the traceback, for a bug report
+    assert load(tmp_path / "checkpoint.pt")["frames"] == 20 * 32
+    monkeypatch.setattr(DAQNAgent, "observe", observe)
+    summary = run(config("total_frames=900", "checkpoint.every_frames=100000", "resume=true"), tmp_path)
+    frames = [int(r["frames"]) for r in read_metrics(tmp_path)]
+    assert summary["frames"] >= 900 and frames == sorted(set(frames))
+
+
+def test_user_errors_end_with_one_line_and_no_traceback(run_copy):
+    before = snapshot(run_copy)
+    proc = subprocess.run(train_cmd(*QUICK, "total_frames=900", "seed=7", "resume=true", f"hydra.run.dir={run_copy}"),
+                          cwd=REPO, env=ENV, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()] and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith("daqn-train: error: resume=true would change the run") and "seed: 0 -> 7" in proc.stderr
+    assert snapshot(run_copy) == before  # Hydra's .hydra/ and train.log untouched too
