@@ -169,3 +169,32 @@ def test_user_errors_end_with_one_line_and_no_traceback(run_copy):
     assert proc.stderr.strip().splitlines() == [proc.stderr.strip()] and "Traceback" not in proc.stderr
     assert proc.stderr.startswith("daqn-train: error: resume=true would change the run") and "seed: 0 -> 7" in proc.stderr
     assert snapshot(run_copy) == before  # Hydra's .hydra/ and train.log untouched too
+
+
+@pytest.mark.parametrize("override", ["agent.replay.sampler=bogus", "agent.planner.explore_scope=bogus",
+                                      "env.obs_mode=bogus", "agent.optim.name=bogus"])
+def test_an_unknown_choice_is_a_user_error_behind_hydra_instantiate(override):
+    from hydra.utils import instantiate
+
+    from daqn.errors import ConfigError
+    from daqn.train import build_envs, user_error
+
+    cfg = config(override)
+    with pytest.raises(Exception) as raised:
+        env, _ = build_envs(cfg)
+        instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+    assert isinstance(user_error(raised.value), ConfigError) and "bogus" in str(user_error(raised.value))
+
+
+def test_the_fault_benchmark_counts_lost_rows_and_clear_refusals(tmp_path):
+    from benchmarks.faults import refusal, rows_lost
+
+    before = ["100,1", "200,2", "300,3"]
+    assert rows_lost(before, ["100,1", "200,2", "300,9"], upto=200) == 0  # row 300 came after the checkpoint
+    assert rows_lost(before, ["100,1"], upto=200) == 1
+    one_line = subprocess.CompletedProcess([], 2, "", "daqn-train: error: run directory X is in use\n")
+    assert refusal(one_line, snapshot(tmp_path), tmp_path, "in use")["outcome"] == "refused"
+    (tmp_path / "metrics.csv").write_text("frames\n")  # the directory changed
+    assert refusal(one_line, {}, tmp_path, "in use")["outcome"] == "failed"
+    traceback = subprocess.CompletedProcess([], 1, "", "Traceback (most recent call last):\nValueError: x\n")
+    assert refusal(traceback, snapshot(tmp_path), tmp_path, "x")["outcome"] == "failed"
