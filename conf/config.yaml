@@ -8,19 +8,15 @@ defaults:
   # per (env, agent) settings, when such a file exists: conf/tuning/four_rooms_daqn.yaml
   - optional tuning: ${env}_${agent}
   - _self_
+  # the evaluation protocol: quick (the default job's), paper (the paper's text), original (the
+  # original implementation's, for comparisons with its logs); after _self_ so that it wins
+  - eval: quick
 
 seed: 0
 total_frames: 150000
 device: auto
 resume: false
 progress: true
-
-eval:
-  every_frames: 25000
-  frames: 5000
-  epsilon: 0.01
-  # true: each evaluation is run again with a greedy L0 (epsilon 0), logged as eval_reward_greedy
-  greedy: false
 
 checkpoint:
   every_frames: 50000

@@ -164,9 +164,15 @@ class LoggerConfig:
 # ------------------------------------------------------------------------- train
 @dataclass
 class EvalConfig:
+    """An evaluation protocol (the ``eval`` config group: quick, paper, original)."""
+
+    protocol: str = "paper"  # the group's name, for tables and plots
     every_frames: int = 1_000_000
     frames: int = 500_000
     epsilon: float = 0.01
+    # evaluation episodes end after this many agent steps (the original code: 4,500); None: the
+    # env's own limit (env.max_steps, env.max_episode_frames)
+    max_episode_steps: Optional[int] = None
     # also evaluate with a greedy L0 (epsilon 0) for as many frames, logged as eval_reward_greedy:
     # in single-life grid worlds a random step next to a trap ends the episode
     greedy: bool = False
@@ -233,6 +239,7 @@ DOMAINS = {
     "total_frames": _AT_LEAST_1, "seed": (lambda v: 0 <= v < 2**32, "an integer in [0, 2**32)"),
     "collector.num_envs": _AT_LEAST_1, "collector.frames_per_batch": _AT_LEAST_1,
     "eval.every_frames": _AT_LEAST_1, "eval.frames": _AT_LEAST_1, "eval.epsilon": _UNIT,
+    "eval.max_episode_steps": _AT_LEAST_1,
     "logger.every_frames": _AT_LEAST_1, "logger.graph_every_frames": _AT_LEAST_1,
     "logger.video_frames": _AT_LEAST_1,
     "checkpoint.every_frames": _AT_LEAST_1, "checkpoint.replay_max_bytes": _AT_LEAST_0,

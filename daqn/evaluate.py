@@ -5,8 +5,8 @@ checkpoint; whether a shortfall comes from the agent or from the random actions 
 (a random step next to a trap ends a single-life episode) needs the same checkpoint evaluated
 at another epsilon, for longer, or on other evaluation seeds.
 
-``python -m daqn.evaluate RUN_DIR [--epsilon 0.01] [--frames 20000] [--seed S]`` (or a
-``checkpoint.pt``) prints one JSON object: ``mean_return``, the number of finished
+``python -m daqn.evaluate RUN_DIR [--protocol original] [--epsilon 0.01] [--frames 20000] [--seed S]``
+(or a ``checkpoint.pt``) prints one JSON object: ``mean_return``, the number of finished
 ``episodes``, how many of them scored each return (``returns``), and for DAQN the evaluation's
 option runs and successes and the (start state, option) pairs that failed most, by how their
 runs ended (``option_failures``). Nothing is written back: the checkpoint is read only.
@@ -16,6 +16,14 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
+from pathlib import Path
+
+CONF_EVAL_DIR = Path(__file__).resolve().parent.parent / "conf" / "eval"
+
+
+def protocols() -> list[str]:
+    """The evaluation protocols of ``conf/eval/`` (quick, paper, original)."""
+    return sorted(p.stem for p in CONF_EVAL_DIR.glob("*.yaml"))
 
 
 def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu"):
@@ -32,19 +40,21 @@ def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu"):
     return agent
 
 
-def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | None = None) -> dict:
-    """``agent.evaluate`` of a loaded checkpoint for ``frames`` env frames; the report as a dict."""
+def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | None = None,
+                        max_episode_steps: int | None = None) -> dict:
+    """``agent.evaluate`` of a loaded checkpoint for ``frames`` env frames, evaluation episodes cut
+    at ``max_episode_steps`` agent steps (None: the env's own limit); the report as a dict."""
     from hydra.utils import instantiate
 
     from daqn.config import saved_run_config
-    from daqn.train import EVAL_SEED_OFFSET, seed_everything
+    from daqn.train import EVAL_SEED_OFFSET, eval_episode_limit, seed_everything
 
     cfg = saved_run_config(ckpt.get("config", {}))
     if seed is None:
         seed = int(cfg.get("seed", 0)) + EVAL_SEED_OFFSET
     seed_everything(seed)  # the random actions too: the same seed gives the same report
     env = instantiate(cfg.env, seed=0, _recursive_=False)
-    eval_env = instantiate(cfg.env, seed=seed, _recursive_=False)
+    eval_env = instantiate(cfg.env, seed=seed, _recursive_=False, **eval_episode_limit(cfg.env, max_episode_steps))
     try:
         agent = agent_from_checkpoint(ckpt, cfg, env)
         steps = max(frames // int(cfg.env.get("frame_skip", 1)), 1)
@@ -54,7 +64,8 @@ def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | Non
         env.close()
         eval_env.close()
     returns = report.pop("returns")
-    return {"frames_trained": ckpt.get("frames"), "epsilon": epsilon, "eval_frames": frames, "eval_seed": seed,
+    return {"frames_trained": ckpt.get("frames"), "epsilon": epsilon, "eval_frames": frames,
+            "max_episode_steps": max_episode_steps, "eval_seed": seed,
             "mean_return": mean, "episodes": len(returns),
             "returns": {f"{r:g}": n for r, n in sorted(Counter(returns).items())}, **report}
 
@@ -62,19 +73,33 @@ def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | Non
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("path", help="a run directory or its checkpoint.pt")
-    parser.add_argument("--epsilon", type=float, default=0.01, help="L0 random-action probability (0 = greedy)")
-    parser.add_argument("--frames", type=int, default=20_000, help="env frames to evaluate for")
+    parser.add_argument("--protocol", choices=protocols(), default=None,
+                        help="an evaluation protocol of conf/eval/ (its epsilon, frames and episode cap; "
+                             "--epsilon, --frames and --max-episode-steps override them)")
+    parser.add_argument("--epsilon", type=float, default=None, help="L0 random-action probability (0 = greedy; "
+                        "default 0.01)")
+    parser.add_argument("--frames", type=int, default=None, help="env frames to evaluate for (default 20000)")
+    parser.add_argument("--max-episode-steps", type=int, default=None,
+                        help="cut evaluation episodes after this many agent steps (default: the env's limit)")
     parser.add_argument("--seed", type=int, default=None,
                         help="evaluation env seed (default: the one the run's own evaluations use)")
     args = parser.parse_args(argv)
-    if not 0.0 <= args.epsilon <= 1.0 or args.frames < 1:
-        parser.error(f"need 0 <= --epsilon <= 1 and --frames >= 1 (got {args.epsilon}, {args.frames})")
+    chosen = {"epsilon": 0.01, "frames": 20_000, "max_episode_steps": None}
+    if args.protocol:
+        from omegaconf import OmegaConf
+
+        protocol = OmegaConf.load(Path(CONF_EVAL_DIR) / f"{args.protocol}.yaml")
+        chosen.update({key: protocol[key] for key in chosen})
+    chosen.update({key: value for key in chosen if (value := getattr(args, key)) is not None})
+    if not 0.0 <= chosen["epsilon"] <= 1.0 or chosen["frames"] < 1 or (chosen["max_episode_steps"] or 1) < 1:
+        parser.error(f"need 0 <= --epsilon <= 1, --frames >= 1 and --max-episode-steps >= 1 (got {chosen})")
     from daqn.checkpoint import load_run_or_exit
 
     path, ckpt = load_run_or_exit(parser, args.path)
     if "config" not in ckpt or "agent" not in ckpt:
         parser.error(f"{path} is not a daqn-train checkpoint (no config or agent state)")
-    report = {"checkpoint": str(path), **evaluate_checkpoint(ckpt, args.frames, args.epsilon, args.seed)}
+    report = {"checkpoint": str(path), "protocol": args.protocol,
+              **evaluate_checkpoint(ckpt, chosen["frames"], chosen["epsilon"], args.seed, chosen["max_episode_steps"])}
     print(json.dumps(report))
     return report
 

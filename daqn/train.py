@@ -61,13 +61,25 @@ def flush_denormals() -> None:
     torch.set_flush_denormal(True)
 
 
+def eval_episode_limit(env_cfg: DictConfig, max_episode_steps: int | None) -> dict:
+    """The env keyword that cuts evaluation episodes at ``max_episode_steps`` agent steps (the
+    original code's 4,500), or nothing when the protocol keeps the env's own limit."""
+    if max_episode_steps is None:
+        return {}
+    if "frame_skip" in env_cfg:  # Atari counts emulator frames
+        return {"max_episode_frames": int(max_episode_steps) * int(env_cfg.frame_skip)}
+    return {"max_steps": int(max_episode_steps)}
+
+
 def build_envs(cfg: DictConfig):
-    """The training env (``collector.num_envs`` copies) and a separate evaluation env."""
+    """The training env (``collector.num_envs`` copies) and a separate evaluation env, whose
+    episodes end where the evaluation protocol says (``eval.max_episode_steps``)."""
     extra = {}
     if cfg.collector.num_envs > 1:
         extra = {"num_envs": cfg.collector.num_envs, "parallel": cfg.collector.parallel}
     env = instantiate(cfg.env, seed=cfg.seed, _recursive_=False, **extra)
-    eval_env = instantiate(cfg.env, seed=cfg.seed + EVAL_SEED_OFFSET, _recursive_=False)
+    eval_env = instantiate(cfg.env, seed=cfg.seed + EVAL_SEED_OFFSET, _recursive_=False,
+                           **eval_episode_limit(cfg.env, cfg.eval.get("max_episode_steps")))
     return env, eval_env
 
 

@@ -254,3 +254,20 @@ def test_wheel_ships_the_maps(tmp_path):
     names = zipfile.ZipFile(next((tmp_path / "dist").glob("daqn-*.whl"))).namelist()
     maps = sorted(p.name for p in (root / "daqn" / "envs" / "maps").glob("*.txt"))
     assert maps and all(f"daqn/envs/maps/{m}" in names for m in maps)
+
+
+def test_evaluation_protocols_are_a_config_group():
+    from hydra import compose, initialize_config_dir
+
+    from daqn.train import CONF_DIR, build_envs
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        quick = compose("config")
+        original = compose("config", overrides=["eval=original", "eval.max_episode_steps=7"])
+        paper = compose("config", overrides=["eval=paper", "eval.every_frames=1000"])
+    assert (quick.eval.protocol, quick.eval.every_frames, quick.eval.epsilon) == ("quick", 25_000, 0.01)
+    assert (original.eval.protocol, original.eval.every_frames, original.eval.frames, original.eval.epsilon) == (
+        "original", 250_000, 12_500, 0.001)
+    assert (paper.eval.every_frames, paper.eval.frames, paper.eval.max_episode_steps) == (1000, 500_000, None)
+    env, eval_env = build_envs(original)  # evaluation episodes end at the protocol's cap, training ones do not
+    lengths = [e.rollout(50, break_when_any_done=True).shape[0] for e in (env, eval_env)]
+    assert lengths == [50, 7]
