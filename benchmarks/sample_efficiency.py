@@ -9,7 +9,7 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
 * ``toy_mr_original``: the same four agents on the original map
   (``../shared/reference/original-daqn-maps/full_mr_map.txt`` + ``full_mr_map_abs.txt`` via
   ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
-  implementation needed about 25M frames to find all 24 rooms).
+  code's own log: all 24 rooms and evaluation 1.00 at 3.25M steps, under ``eval=original``).
 
 After the runs, ``daqn-plot`` draws evaluation reward and rooms discovered against frames
 (``<root>/<experiment>.png``) and :func:`summarise` writes ``<root>/<experiment>_summary.json``:
@@ -74,7 +74,7 @@ def experiments() -> dict[str, Experiment]:
                              "DAQN solves single-life Toy MR; DDQN and IM never leave the first room"),
         "toy_mr_original": Experiment("toy_mr_original", ("env=toy_mr", "env.lives=1", *original),
                                       TOY_MR_AGENTS, 5_000_000,
-                                      "solved within 5M frames (original DAQN: all 24 rooms in ~25M)"),
+                                      "solved within 5M frames (original code: 24 rooms, evaluation 1.00 at 3.25M)"),
     }
 
 

@@ -5,8 +5,6 @@ defaults:
   - env: four_rooms
   - agent: daqn
   - logger: csv
-  # per (env, agent) settings, when such a file exists: conf/tuning/four_rooms_daqn.yaml
-  - optional tuning: ${env}_${agent}
   - _self_
   # the evaluation protocol: quick (the default job's), paper (the paper's text), original (the
   # original implementation's, for comparisons with its logs); after _self_ so that it wins

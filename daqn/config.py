@@ -315,8 +315,18 @@ def resume_differences(saved: dict, requested: DictConfig) -> list[str]:
     return lines
 
 
+def per_env(name: str, table: Any, otherwise: Any) -> Any:
+    """``${per_env:${env.name}, {four_rooms: 20}, 100}``: a preset's value for the env named
+    ``name``, else ``otherwise``. Keyed on the env's name, so a user's env YAML of another file
+    name but ``name: toy_mr`` gets Toy MR's settings; a command-line override replaces the
+    whole expression."""
+    return table.get(str(name), otherwise)
+
+
 def register_configs() -> None:
-    """Store the schemas so the YAML files under conf/ can extend them."""
+    """Store the schemas so the YAML files under conf/ can extend them (and the ``per_env`` resolver
+    the agent presets use)."""
+    OmegaConf.register_new_resolver("per_env", per_env, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(group="env", name="grid_schema", node=GridEnvConfig)

@@ -211,24 +211,32 @@ def test_unknown_env_lists_the_choices(tmp_path):
     assert "four_rooms" in out and "toy_mr" in out
 
 
-@pytest.mark.parametrize("env, agent, expected", [
-    ("four_rooms", "daqn", {"m": 20, "n_explore": 50, "optim": "adam", "action_gap": 0.5, "heads": 300}),
-    ("toy_mr", "daqn", {"m": 100, "n_explore": 100, "optim": "adam", "action_gap": 0.5, "heads": 300}),
-    ("montezuma", "daqn", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0, "heads": 2000}),
-    ("venture", "daqn", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0, "heads": 2000}),
+@pytest.mark.parametrize("env, expected", [
+    ("four_rooms", {"m": 20, "n_explore": 50, "optim": "adam", "action_gap": 0.5, "heads": 300}),
+    ("toy_mr", {"m": 100, "n_explore": 100, "optim": "adam", "action_gap": 0.5, "heads": 300}),
+    ("montezuma", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0, "heads": 2000}),
+    ("venture", {"m": 100, "n_explore": 100, "optim": "rmsprop", "action_gap": 0.0, "heads": 2000}),
 ])
-def test_tuning_file_is_picked_per_env_and_agent(env, agent, expected):
+def test_presets_follow_the_env_name_not_the_file_name(tmp_path, env, expected):
     from hydra import compose, initialize_config_dir
 
     from daqn.train import CONF_DIR
+    # a user's own env file, named otherwise, for the same env
+    (tmp_path / "env").mkdir()
+    (tmp_path / "env" / "my_env.yaml").write_text((REPO / "conf" / "env" / f"{env}.yaml").read_text())
     with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
-        cfg = compose("config", overrides=[f"env={env}", f"agent={agent}"])
-        plain = compose("config", overrides=[f"env={env}", f"agent={agent}", "~tuning"])
-    a = cfg.agent
-    assert {"m": a.planner.m, "n_explore": a.planner.n_explore, "optim": a.optim.name,
-            "action_gap": a.learner.action_gap, "heads": a.network.head_capacity} == expected
-    # `~tuning` gives back the paper's constants
-    assert (plain.agent.optim.name, plain.agent.learner.action_gap, plain.agent.planner.m) == ("rmsprop", 0.0, 100)
+        cfg = compose("config", overrides=[f"env={env}", "agent=daqn"])
+        users = compose("config", overrides=[f"hydra.searchpath=[file://{tmp_path}]", "env=my_env", "agent=daqn"])
+        paper = compose("config", overrides=[f"env={env}", "agent=daqn_paper"])
+        overridden = compose("config", overrides=[f"env={env}", "agent=daqn", "agent.planner.m=7"])
+    for a in (cfg.agent, users.agent):
+        assert {"m": a.planner.m, "n_explore": a.planner.n_explore, "optim": a.optim.name,
+                "action_gap": a.learner.action_gap, "heads": a.network.head_capacity} == expected
+    # agent=daqn_paper: the paper's constants, only the head count (a size) per domain
+    p = paper.agent
+    assert (p.name, p.optim.name, p.optim.lr, p.learner.action_gap, p.planner.m, p.learner.target_update_every,
+            p.network.head_capacity) == ("daqn_paper", "rmsprop", 2.5e-4, 0.0, 100, 30_000, expected["heads"])
+    assert overridden.agent.planner.m == 7  # the command line replaces a preset's lookup
 
 
 def test_missing_conf_dir_is_a_clear_error(monkeypatch, tmp_path):
