@@ -14,12 +14,14 @@ def _register_gridworlds() -> None:
 
     maps = _Path(__file__).resolve().parent / "envs" / "maps"
     specs = {
-        "daqn/FourRooms-v0": {"map_file": str(maps / "four_rooms.txt"), "sector_file": None},
-        "daqn/ToyMR-v0": {"map_file": str(maps / "toy_mr.txt"), "sector_file": str(maps / "toy_mr_abs.txt")},
+        "daqn/FourRooms-v0": ("daqn.envs.gridworld.env:GridWorldEnv",
+                              {"map_file": str(maps / "four_rooms.txt"), "sector_file": None}),
+        # a map_file of your own is paired with its own <stem>_abs.txt, or none
+        "daqn/ToyMR-v0": ("daqn.envs.gridworld.env:make_toy_mr", {}),
     }
-    for env_id, kwargs in specs.items():
+    for env_id, (entry_point, kwargs) in specs.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point="daqn.envs.gridworld.env:GridWorldEnv", kwargs=kwargs)
+            gym.register(id=env_id, entry_point=entry_point, kwargs=kwargs)
 
 
 _register_gridworlds()

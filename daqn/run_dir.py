@@ -9,7 +9,6 @@ checks pass.
 """
 from __future__ import annotations
 
-import csv
 import errno
 import fcntl
 import json
@@ -92,11 +91,11 @@ class RunDirLock:
 
 
 def metrics_rows(run_dir: Path) -> int:
+    """Data rows of ``RUN_DIR/metrics.csv`` (lines after the header; any bytes, a damaged file too)."""
     path = Path(run_dir) / METRICS_FILE
-    if not path.exists() or path.stat().st_size == 0:
+    if not path.is_file():
         return 0
-    with open(path, newline="", errors="replace") as f:
-        return max(sum(1 for _ in csv.reader(f)) - 1, 0)
+    return sum(1 for line in path.read_bytes().split(b"\n")[1:] if line.strip())
 
 
 @dataclass

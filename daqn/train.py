@@ -261,15 +261,15 @@ def train(cfg: DictConfig, opened: OpenedRun) -> dict:
             log = log_traceback(run_dir)
             try:
                 save_checkpoint(last=True)
-                saved = f"a last checkpoint is at {ckpt.path}"
+                kept = f"a last checkpoint is at {ckpt.path}"
             except Exception as save_err:  # noqa: BLE001 - the first error is the one to report
-                good = ckpt.last_good()
-                saved = f"no last checkpoint ({type(save_err).__name__}: {save_err}); the last good one is {good}"
+                kept = (f"no last checkpoint ({type(save_err).__name__}: {save_err}); the last good one is "
+                        f"{ckpt.last_good()}")
             logger.close()
             if os.environ.get("HYDRA_FULL_ERROR") == "1":
                 raise
             raise SystemExit(
-                f"training stopped at frame {frames} by {type(err).__name__}: {err}. {saved}; the traceback "
+                f"training stopped at frame {frames} by {type(err).__name__}: {err}. {kept}; the traceback "
                 f"is in {log}; continue with the same command plus resume=true"
             ) from err
         finally:

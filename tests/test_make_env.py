@@ -1,5 +1,6 @@
 """make_env: grid worlds pass check_env_specs, overrides and abstraction selection, batching."""
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -165,3 +166,23 @@ def test_trap_life_loss_ends_option_in_toy_mr():
     # respawned in the same abstract state: only the life loss ends the option
     assert torch.equal(td["abstract"], start)
     assert td["option_done"].item() and not td["option_truncated"].item()
+
+
+ORIGINAL_MAP = Path(__file__).resolve().parents[2] / "shared" / "reference" / "original-daqn-maps" / "full_mr_map.txt"
+
+
+@pytest.mark.skipif(not ORIGINAL_MAP.is_file(), reason="the original maps live in ../shared")
+def test_a_map_of_ones_own_is_paired_with_its_own_sectors_or_none(tmp_path):
+    import shutil
+
+    import gymnasium as gym
+
+    import daqn  # noqa: F401 - registers the ids
+
+    paired = gym.make("daqn/ToyMR-v0", map_file=str(ORIGINAL_MAP)).unwrapped
+    assert Path(paired.sector_file).name == "full_mr_map_abs.txt" and paired.sector_map is not None
+    lone = tmp_path / "full_mr_map.txt"
+    shutil.copy(ORIGINAL_MAP, lone)  # no sector file beside it: no sectors, never the project's
+    alone = gym.make("daqn/ToyMR-v0", map_file=str(lone)).unwrapped
+    assert alone.sector_file is None and alone.sector_map is None
+    assert Path(gym.make("daqn/ToyMR-v0").unwrapped.sector_file).name == "toy_mr_abs.txt"

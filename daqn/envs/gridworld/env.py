@@ -45,6 +45,24 @@ def default_map(name: str) -> str:
     return str(MAPS_DIR / name)
 
 
+def sector_file_beside(map_file) -> str | None:
+    """``<stem>_abs.txt`` beside ``map_file`` (the original code's naming: ``full_mr_map.txt`` and
+    ``full_mr_map_abs.txt``) when it exists, else None (the map runs without sectors)."""
+    candidate = Path(map_file).with_name(f"{Path(map_file).stem}_abs.txt")
+    return str(candidate) if candidate.is_file() else None
+
+
+def make_toy_mr(map_file=None, sector_file=None, **kwargs) -> "GridWorldEnv":
+    """``gym.make("daqn/ToyMR-v0")``: the project's map and sectors; a map of your own takes the
+    sector file beside it (:func:`sector_file_beside`) unless ``sector_file`` names one, never the
+    project's (whose rooms would not match)."""
+    if map_file is None:
+        map_file = default_map("toy_mr.txt")
+    if sector_file is None:
+        sector_file = sector_file_beside(map_file)
+    return GridWorldEnv(map_file, sector_file, **kwargs)
+
+
 class GridState(NamedTuple):
     """Full, picklable, hashable state. ``collected``/``opened`` are bitmasks over keys/doors.
 
