@@ -4,14 +4,19 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
 
 * ``four_rooms``: DAQN, Double DQN and IM on Four Rooms, 0.5M frames (target: DAQN solves it
   within 0.5M; the paper's baselines score 0).
-* ``toy_mr``: the project's Toy MR map, single life, 5M frames: DAQN, DAQN with the oracle L0
-  (``agent.l0=oracle``), Double DQN (``agent=ddqn``) and IM (``agent=im``).
-* ``toy_mr_original``: the same four agents on the original map
+* ``toy_mr``: the project's Toy MR map, single life, 5M frames: DAQN (``agent=daqn``, the
+  recipe, and ``agent=daqn_paper``), DAQN with the oracle L0 (``agent.l0=oracle``), Double DQN
+  (``agent=ddqn``) and IM (``agent=im``).
+* ``toy_mr_original``: the same agents on the original map
   (``../shared/reference/original-daqn-maps/full_mr_map.txt`` + ``full_mr_map_abs.txt`` via
   ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
   code's own log: all 24 rooms and evaluation 1.00 at 3.25M steps, under ``eval=original``).
+* ``ablation``: the recipe's opt-in components on the original map, 2M frames: the full recipe and
+  the recipe minus each component (``--seeds 0,1``).
 
-After the runs, ``daqn-plot`` draws evaluation reward and rooms discovered against frames
+Toy MR experiments evaluate under ``eval=original`` (the original code's protocol, as its log
+was read), Four Rooms under ``eval=quick``. After the runs, ``daqn-plot`` draws evaluation
+reward and rooms discovered against frames
 (``<root>/<experiment>.png``) and :func:`summarise` writes ``<root>/<experiment>_summary.json``:
 per run, the first frame with ``eval_reward >= --solve-reward``, the final and best evaluation
 reward and the most rooms discovered.
@@ -22,6 +27,7 @@ Usage::
     .venv/bin/python -m benchmarks.sample_efficiency four_rooms --seeds 0,1,2
     .venv/bin/python -m benchmarks.sample_efficiency toy_mr_original --frames 5000000
     .venv/bin/python -m benchmarks.sample_efficiency --summarise-only toy_mr   # re-plot, re-summarise
+    .venv/bin/python -m benchmarks.sample_efficiency ablation --seeds 0,1 --collect docs/results/data
     # pipeline smoke test (minutes): tiny budget, one seed, scratch root
     .venv/bin/python -m benchmarks.sample_efficiency four_rooms --seeds 0 --frames 3000 \
         --eval-every 1000 --eval-frames 500 --root /tmp/se_smoke
@@ -42,13 +48,33 @@ REPO = Path(__file__).resolve().parent.parent
 ORIGINAL_MAPS = REPO.parent / "shared" / "reference" / "original-daqn-maps"
 BIN = Path(sys.executable).parent
 
-#: (label, Hydra overrides) of the four agents compared on Toy MR
+#: (label, Hydra overrides) of the agents compared on Toy MR
 TOY_MR_AGENTS = (
     ("daqn", ("agent=daqn",)),
+    ("daqn_paper", ("agent=daqn_paper",)),
     ("daqn_oracle", ("agent=daqn", "agent.l0=oracle", "agent.name=daqn_oracle")),
     ("ddqn", ("agent=ddqn",)),
     ("im", ("agent=im",)),
 )
+
+#: the opt-in components the ablation weighs (name -> override), each measured by leaving it out
+RECIPE_COMPONENTS = {
+    "shared_budgets": "agent.planner.explore_scope=local",
+    "success_replay": "agent.success_fraction=0.25",
+    "relabel": "agent.relabel_fraction=0.5",
+    "sibling_heads": "agent.network.head_init=sibling",
+    "weak_retries": "agent.planner.m_weak=300",
+}
+
+
+def ablation_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """The full recipe and the recipe minus each of :data:`RECIPE_COMPONENTS`."""
+    def agent(label, parts):
+        return label, ("agent=daqn", f"agent.name={label}", *parts)
+
+    return (agent("daqn_full", tuple(RECIPE_COMPONENTS.values())),
+            *(agent(f"daqn_no_{name}", tuple(v for k, v in RECIPE_COMPONENTS.items() if k != name))
+              for name in RECIPE_COMPONENTS))
 
 
 @dataclass
@@ -61,6 +87,7 @@ class Experiment:
     frames: int
     target: str
     extra: tuple[str, ...] = field(default_factory=tuple)
+    protocol: str = "quick"  # the evaluation protocol (conf/eval/); comparisons with the original log: original
 
 
 def experiments() -> dict[str, Experiment]:
@@ -71,20 +98,26 @@ def experiments() -> dict[str, Experiment]:
                                  tuple(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), 500_000,
                                  "DAQN solved (eval reward 1) within 0.5M frames; DDQN and IM score 0"),
         "toy_mr": Experiment("toy_mr", ("env=toy_mr", "env.lives=1"), TOY_MR_AGENTS, 5_000_000,
-                             "DAQN solves single-life Toy MR; DDQN and IM never leave the first room"),
+                             "DAQN solves single-life Toy MR; DDQN and IM never leave the first room",
+                             protocol="original"),
         "toy_mr_original": Experiment("toy_mr_original", ("env=toy_mr", "env.lives=1", *original),
                                       TOY_MR_AGENTS, 5_000_000,
-                                      "solved within 5M frames (original code: 24 rooms, evaluation 1.00 at 3.25M)"),
+                                      "solved within 5M frames (original code: 24 rooms, evaluation 1.00 at 3.25M)",
+                                      protocol="original"),
+        "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,
+                               "which components earn their place: rooms and evaluation at 1M and 2M, 2 seeds each",
+                               protocol="original"),
     }
 
 
 def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
-             eval_every: int = 50_000, eval_frames: int = 10_000,
+             eval_every: int | None = None, eval_frames: int | None = None,
              stop_at: float | None = None, agents: list[str] | None = None) -> list[list[str]]:
     """The ``daqn-train -m`` command lines of ``exp``: one multirun per agent, seeds swept.
 
-    ``stop_at`` ends each run at its first evaluation reward >= ``stop_at`` (frames to solve is all
-    a solved run has left to tell); ``agents`` keeps only those labels.
+    Each runs the experiment's evaluation protocol (``eval=...``); ``eval_every`` / ``eval_frames``
+    change its schedule. ``stop_at`` ends each run at its first evaluation reward >= ``stop_at``
+    (frames to solve is all a solved run has left to tell); ``agents`` keeps only those labels.
 
     Example:
         >>> cmd = commands(experiments()["four_rooms"], "0,1,2", Path("multirun/se"))[0]
@@ -99,6 +132,9 @@ def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
     if unknown:
         raise ValueError(f"unknown agents {unknown} for {exp.name}; choose from {', '.join(labels)}")
     stop = () if stop_at is None else (f"stop_at_eval_reward={stop_at}",)
+    schedule = [f"eval={exp.protocol}"]
+    schedule += [f"eval.every_frames={eval_every}"] if eval_every is not None else []
+    schedule += [f"eval.frames={eval_frames}"] if eval_frames is not None else []
     out = []
     for label, agent in exp.agents:
         if agents and label not in agents:
@@ -106,8 +142,7 @@ def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
         sweep = root / exp.name / label
         out.append([
             str(BIN / "daqn-train"), "-m", *exp.env_overrides, *agent, f"seed={seeds}",
-            f"total_frames={frames}", f"eval.every_frames={eval_every}", f"eval.frames={eval_frames}",
-            "progress=false", f"hydra.sweep.dir={sweep}", *stop, *exp.extra,
+            f"total_frames={frames}", *schedule, "progress=false", f"hydra.sweep.dir={sweep}", *stop, *exp.extra,
         ])
     return out
 
@@ -169,6 +204,25 @@ def summarise(exp: Experiment, root: Path, solve_reward: float = 1.0) -> dict:
     return out
 
 
+def collect(exp: Experiment, root: Path, dest: Path) -> list[Path]:
+    """Copy each run's ``metrics.csv`` and ``run_info.json`` to ``dest/<experiment>/<agent>/seed<N>/``,
+    the layout of ``docs/results/data/`` that the results' tables and figures are drawn from."""
+    import shutil
+
+    copied = []
+    for label, _ in exp.agents:
+        for metrics in sorted((root / exp.name / label).rglob("metrics.csv")):
+            info = metrics.parent / "run_info.json"
+            seed = json.loads(info.read_text()).get("seed") if info.is_file() else metrics.parent.name
+            target = dest / exp.name / label / f"seed{seed}"
+            target.mkdir(parents=True, exist_ok=True)
+            for source in (metrics, info):
+                if source.is_file():
+                    shutil.copyfile(source, target / source.name)
+            copied.append(target / "metrics.csv")
+    return copied
+
+
 def main(argv=None) -> int:
     names = list(experiments())
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -176,8 +230,13 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     parser.add_argument("--frames", type=int, default=None, help="override each experiment's frame budget")
     parser.add_argument("--root", default=str(REPO / "multirun" / "sample_efficiency"), help="output root")
-    parser.add_argument("--eval-every", type=int, default=50_000, help="frames between evaluations")
-    parser.add_argument("--eval-frames", type=int, default=10_000, help="frames per evaluation")
+    parser.add_argument("--eval-every", type=int, default=None,
+                        help="frames between evaluations (default: the experiment's protocol)")
+    parser.add_argument("--eval-frames", type=int, default=None,
+                        help="frames per evaluation (default: the experiment's protocol)")
+    parser.add_argument("--collect", default=None, metavar="DIR",
+                        help="copy each run's metrics.csv to DIR/<experiment>/<agent>/seed<N>/ "
+                             "(the repository's: docs/results/data)")
     parser.add_argument("--solve-reward", type=float, default=1.0, help="eval reward that counts as solved")
     parser.add_argument("--stop-when-solved", action="store_true",
                         help="end each run at its first evaluation reward >= --solve-reward")
@@ -208,6 +267,9 @@ def main(argv=None) -> int:
             path = root / f"{exp.name}_summary.json"
             path.write_text(json.dumps(summary, indent=2))
             print(json.dumps(summary))
+            if args.collect:
+                for copied in collect(exp, root, Path(args.collect)):
+                    print(f"collected {copied}", file=sys.stderr)
     return 0
 
 

@@ -75,13 +75,19 @@ def test_suite_merges_sections_and_records_failures():
 def test_sample_efficiency_commands_carry_the_overrides():
     exp = experiments()
     cmds = commands(exp["toy_mr_original"], "0,1,2", Path("/tmp/se"))
-    assert len(cmds) == 4
+    assert len(cmds) == 5
     joined = [" ".join(c) for c in cmds]
     assert all("env.map_file=" in j and "full_mr_map.txt" in j and "env.sector_file=" in j
-               and "full_mr_map_abs.txt" in j and "seed=0,1,2" in j and "env.lives=1" in j for j in joined)
+               and "full_mr_map_abs.txt" in j and "seed=0,1,2" in j and "env.lives=1" in j
+               and "eval=original" in j and "eval.every_frames" not in j for j in joined)
     assert any("agent.l0=oracle" in j for j in joined)
     assert {c[c.index("-m") + 1 + len(exp["toy_mr_original"].env_overrides)] for c in cmds} == {
-        "agent=daqn", "agent=ddqn", "agent=im"}
+        "agent=daqn", "agent=daqn_paper", "agent=ddqn", "agent=im"}
+    # the ablation: the full recipe, then each component left out once
+    ablation = {c[c.index("agent=daqn") + 1]: {a for a in c if a.startswith("agent.") and "name=" not in a}
+                for c in commands(exp["ablation"], "0,1", Path("/tmp/se"))}
+    full = ablation.pop("agent.name=daqn_full")
+    assert len(full) == 5 and len(ablation) == 5 and all(len(full - parts) == 1 for parts in ablation.values())
     four = commands(exp["four_rooms"], "0", Path("/tmp/se"))
     assert all("total_frames=500000" in c and "env=four_rooms" in c for c in four)
     assert [c for c in four if "agent=ddqn" in c] and [c for c in four if "agent=im" in c]
@@ -92,13 +98,29 @@ def test_sample_efficiency_commands_carry_the_overrides():
 
 def test_sample_efficiency_can_pick_agents_and_stop_when_solved():
     exp = experiments()["four_rooms"]
-    only = commands(exp, "0", Path("/tmp/se"), stop_at=1.0, agents=["daqn"])
+    only = commands(exp, "0", Path("/tmp/se"), stop_at=1.0, agents=["daqn"], eval_every=1000)
     assert len(only) == 1 and "agent=daqn" in only[0] and "stop_at_eval_reward=1.0" in only[0]
+    assert "eval=quick" in only[0] and "eval.every_frames=1000" in only[0]
     assert not any(a.startswith("stop_at") for c in commands(exp, "0", Path("/tmp/se")) for a in c)
     with pytest.raises(ValueError, match="unknown agents"):
         commands(exp, "0", Path("/tmp/se"), agents=["daqn_oracle"])  # Four Rooms runs no oracle
     with pytest.raises(SystemExit):
         se_main(["four_rooms", "--agents", "dqn", "--dry-run"])
+
+
+def test_collect_copies_each_runs_metrics_into_the_data_layout(tmp_path):
+    from benchmarks.sample_efficiency import collect
+
+    exp = experiments()["four_rooms"]
+    for seed in (0, 1):
+        run = tmp_path / "runs" / "four_rooms" / "ddqn" / f"{seed}-four_rooms-ddqn-seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"frames,eval_reward\n1000,{seed}\n")
+        (run / "run_info.json").write_text(json.dumps({"agent": "ddqn", "seed": seed, "env": "four_rooms"}))
+    copied = collect(exp, tmp_path / "runs", tmp_path / "data")
+    assert [p.relative_to(tmp_path / "data").as_posix() for p in copied] == [
+        "four_rooms/ddqn/seed0/metrics.csv", "four_rooms/ddqn/seed1/metrics.csv"]
+    assert (tmp_path / "data/four_rooms/ddqn/seed1/metrics.csv").read_text().endswith("1000,1\n")
 
 
 def test_summarise_run_finds_the_first_solving_frame(tmp_path):
