@@ -307,7 +307,7 @@ def resume_differences(saved: dict, requested: DictConfig) -> list[str]:
     after = _flatten(OmegaConf.to_container(requested, resolve=True))
     lines = []
     for key in sorted(set(before) | set(after)):
-        if key in MAY_CHANGE_ON_RESUME or key.startswith(tuple(p for p in MAY_CHANGE_ON_RESUME if p.endswith("."))):
+        if any(key == p or (p.endswith(".") and key.startswith(p)) for p in MAY_CHANGE_ON_RESUME):
             continue
         old, new = before.get(key, "(absent)"), after.get(key, "(absent)")
         if old != new:
