@@ -66,12 +66,6 @@ class PlannerConfig:
     # who shares a state's N_explore explore runs: "state" (its own, the paper) or "local" (states
     # that differ only in objects of other locations, daqn/planner/explore_scope.py)
     explore_scope: str = "state"
-    # runs of a known option from a state for which an outcome into a never-seen state keeps the
-    # R-Max value (daqn/planner/value_iteration.py); 0 = never, the paper
-    novel_tries: int = 0
-    # whose recent evaluation runs set an option run's L0 epsilon: "option" (all of the option's,
-    # the paper) or "start_state" (those from the run's start state, daqn/planner/planner.py)
-    epsilon_scope: str = "option"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 
@@ -88,7 +82,6 @@ class NetworkConfig:
 @dataclass
 class ReplayConfig:
     capacity: int = 1_000_000
-    sampler: str = "uniform"
     storage: str = "memory"
     scratch_dir: Optional[str] = None
 
@@ -109,8 +102,6 @@ class LearnerConfig:
     gamma: float = 0.99
     beta: float = 0.1
     action_gap: float = 0.0  # advantage-learning alpha (Bellemare et al. 2016); the paper: 0
-    # clamp of the bootstrapped value, e.g. [0, 1] for option rewards (daqn/agents/loss.py); the paper: none
-    value_bounds: Optional[List[float]] = None
 
 
 @dataclass
@@ -251,7 +242,6 @@ DOMAINS = {
     "agent.planner.vi_tol": _POSITIVE, "agent.planner.eval_fraction": _UNIT,
     "agent.planner.success_window": _AT_LEAST_1, "agent.planner.min_epsilon": _UNIT,
     "agent.planner.m_weak": _AT_LEAST_1, "agent.planner.weak_success": _UNIT,
-    "agent.planner.novel_tries": _AT_LEAST_0,
     "agent.network.head_capacity": _AT_LEAST_1, "agent.network.hidden": _AT_LEAST_1,
     "agent.replay.capacity": _AT_LEAST_1, "agent.optim.lr": _POSITIVE,
     "agent.learner.batch_size": _AT_LEAST_1, "agent.learner.update_every": _AT_LEAST_1,

@@ -30,7 +30,7 @@ def hand_q(w, b, x):
     return [w[a][0] * x[0] + w[a][1] * x[1] + b[a] for a in range(2)]
 
 
-def hand_targets(double_dqn=True, beta=BETA, rewards=None, dones=None, alpha=0.0, bounds=None):
+def hand_targets(double_dqn=True, beta=BETA, rewards=None, dones=None, alpha=0.0):
     preds, targets = [], []
     for i, (obs, k, a, nxt, r, done, _, mc) in enumerate(BATCH):
         r = r if rewards is None else rewards[i]
@@ -42,8 +42,6 @@ def hand_targets(double_dqn=True, beta=BETA, rewards=None, dones=None, alpha=0.0
             next_value = q_target_next[max(range(2), key=lambda j: q_online_next[j])]
         else:
             next_value = max(q_target_next)
-        if bounds is not None:
-            next_value = min(max(next_value, bounds[0]), bounds[1])
         y = r + GAMMA * (0.0 if done else 1.0) * next_value
         q_target_now = hand_q(TARGET_W[k], TARGET_B[k], obs)
         y -= alpha * (max(q_target_now) - q_target_now[a])  # advantage learning
@@ -116,17 +114,6 @@ def test_action_gap_subtracts_alpha_times_the_target_advantage():
     assert loss(make_batch())["loss"].item() == pytest.approx(expected, rel=1e-5)
     # the batch has samples whose action is not the target's argmax, so alpha changes the targets
     assert hand_targets(alpha=0.5)[1] != pytest.approx(hand_targets()[1])
-
-
-def test_value_bounds_clamp_the_bootstrapped_value():
-    loss, _ = make_loss(value_bounds=(0.0, 0.5))
-    preds, targets = hand_targets(bounds=(0.0, 0.5))
-    expected = sum(huber(p - t) for p, t in zip(preds, targets)) / len(BATCH)
-    assert loss(make_batch())["loss"].item() == pytest.approx(expected, rel=1e-5)
-    # some next values of the hand batch exceed 0.5, so the clamp changes the targets
-    assert hand_targets(bounds=(0.0, 0.5))[1] != pytest.approx(hand_targets()[1])
-    with pytest.raises(ValueError, match="value_bounds"):
-        make_loss(value_bounds=(1.0, 0.0))
 
 
 def test_terminal_masks_bootstrap_but_truncation_does_not():

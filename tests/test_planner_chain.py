@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from daqn.planner import EXPLORE, RMaxPlanner
-from daqn.planner.planner import HeadCapacityError
+from daqn.planner.planner import PAIR_MIN_EVAL_RUNS, HeadCapacityError
 
 sys.path.insert(0, os.path.dirname(__file__))  # tests/chain_mdp.py, however pytest imports us
 from chain_mdp import (DOOR_ROOM, KEY_ROOM, START_ROOM, is_goal, predicates, reachable_states,  # noqa: E402
@@ -253,10 +253,10 @@ def test_graph_of_600_states_draws_without_scipy(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
-def _one_head_two_start_states(scope):
+def _one_head_two_start_states():
     """Option "room 0 -> 1" works 10 times from a and fails 3 times from a2 (key collected)."""
     a, a2, b = (0, 0, 0, 0), (0, 0, 1, 0), (1, 0, 0, 0)
-    planner = make(epsilon_scope=scope)
+    planner = make()
     planner.record(planner.choice_for(a, predicates(a), EXPLORE), 0.0, b, predicates(b), False)
     o_b = planner.model.find_option(((0, 0, 1),), predicates(a))
     s_a2 = planner.observe_state(a2, predicates(a2))
@@ -269,32 +269,34 @@ def _one_head_two_start_states(scope):
     return planner, a, a2, o_b
 
 
-def test_epsilon_scope_start_state_follows_the_runs_from_the_start_state():
-    (pooled, a, a2, o_b), (per_start, *_) = (_one_head_two_start_states(s) for s in ("option", "start_state"))
-    s_a, s_a2 = (per_start.model.state_index[x] for x in (a, a2))
-    assert pooled.epsilon_of(o_b, s_a2) == pooled.epsilon_of(o_b, s_a) == pytest.approx(0.3)
-    assert per_start.epsilon_of(o_b, s_a2) == 1.0
-    assert per_start.epsilon_of(o_b, s_a) == per_start.min_epsilon
-    assert per_start.choice_for(a2, predicates(a2), o_b).epsilon == 1.0
-    assert per_start.epsilon_of(o_b) == pytest.approx(0.3)  # no start state given: the option's
-    # fewer than PAIR_MIN_EVAL_RUNS runs from a start state: the option's rate
+def test_per_start_state_windows_are_kept_but_the_epsilon_is_the_options():
+    planner, a, a2, o_b = _one_head_two_start_states()
+    m = planner.model
+    pairs = [m.pair_of(m.state_index[x], o_b) for x in (a, a2)]
+    assert [m.pair_success_rate(p) for p in pairs] == [1.0, 0.0]
+    # the paper: every run of the option acts on its pooled window (7 of the last 10)
+    assert planner.epsilon_of(o_b) == pytest.approx(0.3)
+    assert planner.choice_for(a, predicates(a), o_b).epsilon == pytest.approx(0.3)
+    assert planner.choice_for(a2, predicates(a2), o_b).epsilon == pytest.approx(0.3)
+    # a pair's rate needs min_runs evaluation runs from its start state
     a3 = (0, 0, 1, 1)
-    s_a3 = per_start.observe_state(a3, predicates(a3))
-    per_start.record(per_start.choice_for(a3, predicates(a3), o_b, evaluation=True), 0.0, a3,
-                     predicates(a3), False)
-    assert per_start.epsilon_of(o_b, s_a3) == pytest.approx(0.4)
-    restored = make(epsilon_scope="start_state")
-    restored.load_state_dict(pickle.loads(pickle.dumps(per_start.state_dict())))
-    assert [restored.epsilon_of(o_b, s) for s in (s_a, s_a2, s_a3)] == \
-        [per_start.epsilon_of(o_b, s) for s in (s_a, s_a2, s_a3)]
-    with pytest.raises(ValueError, match="epsilon_scope"):
-        make(epsilon_scope="room")
+    planner.observe_state(a3, predicates(a3))
+    planner.record(planner.choice_for(a3, predicates(a3), o_b, evaluation=True), 0.0, a3, predicates(a3), False)
+    p3 = m.pair_of(m.state_index[a3], o_b)
+    assert m.pair_success_rate(p3) == 0.0 and m.pair_success_rate(p3, PAIR_MIN_EVAL_RUNS) is None
+    assert planner.epsilon_of(o_b) == pytest.approx(0.4)
+    restored = make()  # the windows survive a checkpoint (its pairs are replayed in another order)
+    restored.load_state_dict(pickle.loads(pickle.dumps(planner.state_dict())))
+    r = restored.model
+    assert [list(r.pair_eval_results[r.pair_of(r.state_index[x], o_b)]) for x in (a, a2, a3)] == \
+        [list(m.pair_eval_results[m.pair_of(m.state_index[x], o_b)]) for x in (a, a2, a3)]
+    assert restored.epsilon_of(o_b) == pytest.approx(0.4)
 
 
 def test_report_lists_the_start_state_a_head_fails_from():
     from daqn.planner.report import planner_report
 
-    planner, a, a2, o_b = _one_head_two_start_states("option")
+    planner, a, a2, o_b = _one_head_two_start_states()
     report = planner_report(planner, ["room", "x", "collected", "door"])
     assert report["weakest_options"] == []  # pooled: 7 of the last 10 evaluation runs
     (row,) = report["weakest_start_states"]

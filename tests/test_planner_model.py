@@ -207,47 +207,30 @@ def test_weak_option_settings_reach_the_planner_and_its_checkpoint_config():
     from daqn.planner.planner import RMaxPlanner
 
     planner = RMaxPlanner(1, 0, m=10, m_weak=30, weak_success=0.8)
-    again = RMaxPlanner(**planner.state_dict()["config"])  # how the report rebuilds a run's planner
+    again = RMaxPlanner.from_config(planner.state_dict()["config"])  # how the report rebuilds a run's planner
     assert (again.vi.m_weak, again.vi.weak_success) == (30, 0.8)
     assert RMaxPlanner(1, 0, m=10).vi.m_weak == 10  # default: the paper
 
 
-def test_a_novel_target_is_worth_rmax_for_its_first_novel_tries():
+def test_pairs_are_found_by_state_and_option_and_older_per_pair_run_counts_are_ignored():
     m, o, here, there, goal = pooled_sector_model()
-    vi = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000, novel_tries=2)
-    V, _, _ = vi.solve(m, None, optimistic=True)
-    # half the runs reach the unseen (0, 3), worth vmax; the other half stay put
-    assert V[here] == pytest.approx(0.45 * vi.vmax / (1 - 0.45), rel=1e-6)
-    assert vi.optimism_sources(m)[here] and vi.reaches_optimism(m, here)
-    assert not vi.optimism_sources(m)[there]  # its target (1, 3) is known
-    assert vi.solve(m, None, optimistic=False)[0][here] == pytest.approx(0.0, abs=1e-6)
-    m.pair_tries[m.pair_of(here, o)] = 1
-    assert vi.solve(m, None, optimistic=True)[0][here] > 1.0  # one novel try left
-    m.pair_tries[m.pair_of(here, o)] = 2  # spent: the outcome counts as no change again
-    assert vi.solve(m, None, optimistic=True)[0][here] == pytest.approx(0.0, abs=1e-6)
-    assert not vi.reaches_optimism(m, here)
-    restored = FactoredModel.from_state_dict(m.state_dict())  # pairs are replayed in another order
-    assert restored.pair_tries[restored.pair_of(here, o)] == 2
-    assert restored.pair_tries[restored.pair_of(there, o)] == 0
-    with pytest.raises(ValueError, match="novel_tries"):
-        ValueIteration(novel_tries=-1)
+    for s in (here, there):
+        assert (m.pair_state[m.pair_of(s, o)], m.pair_option[m.pair_of(s, o)]) == (s, o)
     with pytest.raises(KeyError):
         m.pair_of(goal, o)  # "sector 1 -> 3" does not apply in sector 3
+    sd = m.state_dict()
+    assert "pair_tries" not in sd
+    sd["pair_tries"] = {(here, o): 2}  # the per-pair run counts of an older checkpoint
+    restored = FactoredModel.from_state_dict(sd)
+    vi = ValueIteration(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000)
+    np.testing.assert_allclose(vi.solve(restored, None, True)[0], vi.solve(m, None, True)[0])
 
 
-def test_the_planner_counts_runs_per_pair_and_keeps_novel_tries_in_its_config():
-    from daqn.planner.planner import EXPLORE, RMaxPlanner
+def test_the_report_rebuilds_a_planner_from_an_older_checkpoint_config():
+    from daqn.planner.planner import RMaxPlanner
 
-    planner = RMaxPlanner(1, 0, m=1, novel_tries=3)
-    assert RMaxPlanner(**planner.state_dict()["config"]).vi.novel_tries == 3
-    from cli import build_agent  # the Hydra key reaches the planner
-
-    _, env, eval_env, agent = build_agent("env=four_rooms", "agent.l0=oracle", "agent.planner.novel_tries=2")
-    assert agent.planner.vi.novel_tries == 2
-    for e in (env, eval_env):
-        e.close()
-    assert RMaxPlanner(1, 0).vi.novel_tries == 0  # default: the paper
-    planner.record(planner.choice_for([0], [], EXPLORE), 0.0, [1], [], False)  # discovers 0 -> 1
-    for _ in range(2):
-        planner.record(planner.choice_for([0], [], 0), 0.0, [1], [], False)
-    assert planner.model.pair_tries[planner.model.pair_of(0, 0)] == 2
+    planner = RMaxPlanner(1, 0, m=10, m_weak=30)
+    config = {**planner.state_dict()["config"], "retired_switch": 2}  # a setting since removed
+    with pytest.raises(TypeError):
+        RMaxPlanner(**config)
+    assert RMaxPlanner.from_config(config).config == planner.config

@@ -1,4 +1,4 @@
-"""Tests of OptionReplayBuffer: exact frame stacks / next frames, MC returns, samplers, memory, memmap.
+"""Tests of OptionReplayBuffer: exact frame stacks / next frames, MC returns, uniform draws, memory, memmap.
 
 Frames are 2x2 uint8 images whose pixels encode (env, frame counter), so every sampled stack can
 be checked exactly against an independent reference built from the generated streams.
@@ -227,18 +227,13 @@ def test_extra_keys_round_trip_and_steps_left_count_down_each_option_run():
         rb.extend(batch.set("l1_state", torch.ones(5)))
 
 
-def test_option_balanced_sampler_draws_rare_option_more_often():
+def test_uniform_draws_follow_the_options_share_of_transitions():
     T = 400
     option = torch.zeros(T, dtype=torch.int64)
-    option[::40] = 3  # 10 rare transitions
-    td = _stream_of_one_step_options(T, option)
-    fracs = {}
-    for kind in ("uniform", "option_balanced"):
-        rb = OptionReplayBuffer(capacity=T, obs_shape=SHAPE, sampler=kind, batch_size=2000, seed=0)
-        rb.extend(td)
-        fracs[kind] = (rb.sample()["option"] == 3).float().mean().item()
-    assert fracs["uniform"] < 0.06
-    assert 0.4 < fracs["option_balanced"] < 0.6
+    option[::40] = 3  # 10 rare transitions: 2.5% of the buffer, so of the draws (the paper's replay)
+    rb = OptionReplayBuffer(capacity=T, obs_shape=SHAPE, batch_size=2000, seed=0)
+    rb.extend(_stream_of_one_step_options(T, option))
+    assert 0.01 < (rb.sample()["option"] == 3).float().mean().item() < 0.04
 
 
 def _stream_of_one_step_options(T, option):
@@ -367,7 +362,5 @@ def test_bad_input_errors_name_the_problem():
         OptionReplayBuffer(capacity=10, obs_shape=SHAPE, num_envs=2).extend(one_hot)
     with pytest.raises(RuntimeError, match="no committed"):
         rb.sample()
-    with pytest.raises(ValueError, match="sampler"):
-        OptionReplayBuffer(capacity=10, sampler="prioritized")
     with pytest.raises(ValueError, match="scratch_dir"):
         OptionReplayBuffer(capacity=10, storage="memmap")

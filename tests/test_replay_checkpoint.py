@@ -90,14 +90,13 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("sampler", ["uniform", "option_balanced"])
 @pytest.mark.parametrize("seed", [4, None])
 @pytest.mark.parametrize("case", list(CASES))
-def test_round_trip_draws_and_continues_like_the_original(case, seed, sampler):
+def test_round_trip_draws_and_continues_like_the_original(case, seed):
     kw, steps = CASES[case]["kw"], CASES[case]["steps"]
     batch, stream = make_streams(2, steps + 90, FS, seed=23, p_done=0.05)
     ref = reference(stream, 0.9)
-    a = make(seed=seed, sampler=sampler, **kw)
+    a = make(seed=seed, **kw)
     fill(a, batch, 0, steps)
     if case != "partly filled":
         assert len(a) == a.capacity and a._frames.written > 2 * a._frames.capacity
@@ -105,7 +104,7 @@ def test_round_trip_draws_and_continues_like_the_original(case, seed, sampler):
         assert 100 < len(a) < a.capacity and a._frames.written < a._frames.capacity
     state, _ = saved(a.state_dict())
     # another seed: the checkpoint's generator state wins (without one, both draw from torch's)
-    b = make(seed=None if seed is None else 99, sampler=sampler, **kw)
+    b = make(seed=None if seed is None else 99, **kw)
     other, _ = make_streams(2, 250, FS, seed=5, p_done=0.05)
     fill(b, other, 0, 250)  # nothing of what b held before is kept (nor mixed in)
     b.load_state_dict(state)
@@ -144,6 +143,7 @@ def test_checkpoints_of_the_untrimmed_format_still_load(wrapped):
     a = make(capacity=64 if wrapped else 400)
     fill(a, batch, 0, steps)
     old, _ = saved(old_format_state(a))
+    old["config"]["sampler"] = "uniform"  # named by checkpoints of the sampler switch: ignored
     assert old["frames"]["pixels"].shape[0] == a._frames.capacity
     b = make(seed=99, capacity=a.capacity)
     b.load_state_dict(old)

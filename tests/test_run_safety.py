@@ -171,7 +171,7 @@ def test_user_errors_end_with_one_line_and_no_traceback(run_copy):
     assert snapshot(run_copy) == before  # Hydra's .hydra/ and train.log untouched too
 
 
-@pytest.mark.parametrize("override", ["agent.replay.sampler=bogus", "agent.planner.explore_scope=bogus",
+@pytest.mark.parametrize("override", ["agent.replay.storage=bogus", "agent.planner.explore_scope=bogus",
                                       "env.obs_mode=bogus", "agent.optim.name=bogus"])
 def test_an_unknown_choice_is_a_user_error_behind_hydra_instantiate(override):
     from hydra.utils import instantiate

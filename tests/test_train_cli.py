@@ -134,26 +134,33 @@ def test_evaluate_replays_a_checkpoint_under_the_asked_protocol(finished_run):
 
 def test_tools_load_checkpoints_written_before_keys_were_added(finished_run, tmp_path):
     """A run saved by another daqn version: missing keys come back at their defaults, retired
-    ones are dropped, and the evaluation is the one of the complete config."""
+    ones are dropped (the run config's, the planner's own config and its model's per-pair run
+    counts), and the evaluation is the one of the complete config."""
     import torch
 
     run_dir, _ = finished_run
     ckpt = load(run_dir / "checkpoint.pt")
-    del ckpt["config"]["agent"]["planner"]["novel_tries"], ckpt["config"]["eval"]["greedy"]
-    ckpt["config"]["agent"]["retired_key"] = 3
+    del ckpt["config"]["eval"]["greedy"]
+    ckpt["config"]["agent"]["retired_key"] = ckpt["config"]["agent"]["planner"]["retired_switch"] = 3
+    planner = ckpt["agent"]["planner"]
+    planner["config"]["retired_switch"] = 3
+    planner["model"]["pair_tries"] = {(s, 0): 1 for s in range(len(planner["model"]["states"]))}
     torch.save(ckpt, tmp_path / "checkpoint.pt")
     args = ("--epsilon", "0", "--frames", "300", "--seed", "3")
     old, new = evaluate_cli(tmp_path, *args), evaluate_cli(run_dir, *args)
     assert old.returncode == 0, old.stderr[-2000:]
     strip = lambda proc: {k: v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items() if k != "checkpoint"}
     assert strip(old) == strip(new)
+    report = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(tmp_path)], cwd=REPO, env=ENV,
+                            capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stderr[-2000:]
 
 
 def test_saved_run_config_fills_the_schema_of_the_saved_agent():
     from daqn.config import saved_run_config
 
     daqn = saved_run_config({"agent": {"_target_": "daqn.agents.daqn_agent.DAQNAgent"}, "env": {"name": "toy_mr"}})
-    assert daqn.agent.planner.novel_tries == 0 and daqn.env.max_steps == 10_000 and daqn.eval.greedy is False
+    assert daqn.env.max_steps == 10_000 and daqn.eval.greedy is False
     ddqn = saved_run_config({"agent": {"_target_": "daqn.agents.baselines.DDQNAgent", "name": "im"},
                              "env": {"name": "montezuma", "frame_skip": 4}})
     assert ddqn.agent.name == "im" and ddqn.agent.eval_epsilon == 0.01 and "planner" not in ddqn.agent

@@ -48,14 +48,13 @@ def make_replay(env: EnvBase, cfg, gamma: float, device, seed: int, **keys) -> O
     num_envs = int(env.batch_size[0]) if len(env.batch_size) else 1
     return OptionReplayBuffer(
         capacity=cfg.capacity, obs_shape=frame, frame_stack=stack, gamma=gamma, num_envs=num_envs,
-        storage=cfg.storage, scratch_dir=cfg.scratch_dir, sampler=cfg.sampler, device=device,
-        seed=seed, **keys,
+        storage=cfg.storage, scratch_dir=cfg.scratch_dir, device=device, seed=seed, **keys,
     )
 
 
 def make_learner(q_module, learner_cfg, optim_cfg, batch_transform=None, **loss_keys) -> DQNLearner:
     loss = DDQNMMCLoss(q_module, gamma=learner_cfg.gamma, beta=learner_cfg.beta,
-                       action_gap=learner_cfg.action_gap, value_bounds=getattr(learner_cfg, "value_bounds", None))
+                       action_gap=learner_cfg.action_gap)
     if loss_keys:
         loss.set_keys(**loss_keys)
     optimizer = make_optimizer(loss.parameters(), name=optim_cfg.name, lr=optim_cfg.lr)

@@ -104,7 +104,6 @@ class DAQNAgent:
             min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
             joint_attributes=[[spec.index(n) for n in planner.joint_attributes if n in spec.attributes]],
             m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
-            novel_tries=planner.novel_tries, epsilon_scope=planner.epsilon_scope,
         )
         self.replay = self.learner = None
         self._epsilons: list[float] = []

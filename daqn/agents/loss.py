@@ -45,9 +45,6 @@ class DDQNMMCLoss(LossModule):
         double_dqn: pick the next action with the online net and evaluate it with the target net;
             otherwise use the max of the target net.
         action_gap: advantage-learning weight alpha in [0, 1) (0 = the plain Bellman target).
-        value_bounds: ``(low, high)`` clamp of the bootstrapped next-state value, the range the
-            true values can take (an option's reward is 1 once, at its goal: ``(0, 1)``); stops a
-            wall bump from feeding on its own overestimate above 1. ``None``: no clamp (the paper).
 
     The input tensordict needs ``observation``, ``option``, ``action`` (int64 index),
     ``mc_return`` and the ``"next"`` entries (observation, reward, terminated); shapes
@@ -99,7 +96,6 @@ class DDQNMMCLoss(LossModule):
         delay_value: bool = True,
         double_dqn: bool = True,
         action_gap: float = 0.0,
-        value_bounds: tuple[float, float] | None = None,
     ):
         super().__init__()
         if not 0.0 <= gamma <= 1.0:
@@ -119,11 +115,6 @@ class DDQNMMCLoss(LossModule):
         self.gamma = float(gamma)
         self.beta = float(beta)
         self.action_gap = float(action_gap)
-        if value_bounds is not None:
-            value_bounds = tuple(float(v) for v in value_bounds)
-            if len(value_bounds) != 2 or not value_bounds[0] < value_bounds[1]:
-                raise ValueError(f"DDQNMMCLoss: value_bounds must be (low, high) with low < high, got {value_bounds}")
-        self.value_bounds = value_bounds
         self.loss_function = loss_function
         self.delay_value = delay_value
         self.double_dqn = double_dqn
@@ -216,8 +207,6 @@ class DDQNMMCLoss(LossModule):
                 next_value = next_target_q.gather(-1, next_action).squeeze(-1)
             else:
                 next_value = next_target_q.max(-1).values
-            if self.value_bounds is not None:
-                next_value = next_value.clamp(*self.value_bounds)
             td_target = reward + self.gamma * (~terminated).float() * next_value
             if self.action_gap:
                 td_target = td_target - self.action_gap * gap

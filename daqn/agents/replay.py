@@ -8,9 +8,9 @@ transitions: frames are kept once in a :class:`~daqn.agents.frame_storage.FrameR
 / next observations are rebuilt at sample time.
 
 Transition metadata lives in a TorchRL :class:`~torchrl.data.TensorDictReplayBuffer`
-(``LazyTensorStorage`` or ``LazyMemmapStorage``, round-robin writer, uniform or
-:class:`~daqn.agents.samplers.OptionBalancedSampler`). Sampled transitions whose frames have been
-overwritten by the frame ring are rejected and redrawn, so a stale frame is never returned.
+(``LazyTensorStorage`` or ``LazyMemmapStorage``, round-robin writer, uniform ``RandomSampler``:
+the paper's replay). Sampled transitions whose frames have been overwritten by the frame ring are
+rejected and redrawn, so a stale frame is never returned.
 """
 from __future__ import annotations
 
@@ -22,7 +22,6 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from daqn.agents.frame_storage import FrameRing
-from daqn.agents.samplers import OptionBalancedSampler
 from daqn.errors import ConfigError
 
 __all__ = ["OptionReplayBuffer", "discounted_returns"]
@@ -87,7 +86,6 @@ class OptionReplayBuffer:
         num_envs: number of interleaved env streams B in ``[B, T]`` batches.
         storage: ``"memory"`` or ``"memmap"`` (files under ``scratch_dir``).
         scratch_dir: folder for memmap files.
-        sampler: ``"uniform"`` (paper) or ``"option_balanced"``.
         batch_size: default sample size.
         device: device of sampled TensorDicts.
         reward_key: reward summed into ``mc_return``.
@@ -119,7 +117,6 @@ class OptionReplayBuffer:
         num_envs: int = 1,
         storage: str = "memory",
         scratch_dir: str | Path | None = None,
-        sampler: str = "uniform",
         batch_size: int = 32,
         device: str | torch.device = "cpu",
         reward_key: NestedKey = ("next", "option_reward"),
@@ -174,18 +171,9 @@ class OptionReplayBuffer:
             raise ConfigError(
                 f"OptionReplayBuffer: storage must be 'memory' or 'memmap', got {storage!r}"
             )
-        if sampler == "uniform":
-            sampler_obj = RandomSampler()
-        elif sampler == "option_balanced":
-            sampler_obj = OptionBalancedSampler("option")
-        else:
-            raise ConfigError(
-                f"OptionReplayBuffer: sampler must be 'uniform' or 'option_balanced', got {sampler!r}"
-            )
-        self.sampler_kind = sampler
         self._generator = torch.Generator().manual_seed(seed) if seed is not None else None
         self._rb = TensorDictReplayBuffer(
-            storage=transitions, sampler=sampler_obj, generator=self._generator,
+            storage=transitions, sampler=RandomSampler(), generator=self._generator,
         )
         self._frames = FrameRing(
             frame_capacity, self.obs_shape, storage=storage,
@@ -369,7 +357,7 @@ class OptionReplayBuffer:
         return sum(chunk["action"].shape[0] for chunks in self._pending for chunk in chunks)
 
     def sample(self, batch_size: int | None = None) -> TensorDict:
-        """Draw transitions (uniform or option-balanced), rebuilding stacks and next frames."""
+        """Draw transitions uniformly, rebuilding stacks and next frames."""
         bs = self.batch_size if batch_size is None else int(batch_size)
         if len(self) == 0:
             raise RuntimeError("OptionReplayBuffer.sample: no committed transitions yet")

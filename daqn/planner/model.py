@@ -146,7 +146,6 @@ class FactoredModel:
         self.pair_state: list[int] = []
         self.pair_option: list[int] = []
         self.state_pairs: list[list[int]] = []
-        self.pair_tries = GrowArray(np.int64)  # runs of the option started in the pair's state
         self.pair_eval_results: list[deque] = []  # recent evaluation runs started in the pair's state
         self.entry_pair: list[int] = []
         self.entry_outcome: list[int] = []
@@ -293,7 +292,6 @@ class FactoredModel:
         self.pair_option.append(option)
         self.state_pairs[state_idx].append(p)
         self.option_pairs[option].append(p)
-        self.pair_tries.append(0)
         self.pair_eval_results.append(deque(maxlen=self.success_window))
         for out in self.option_outcomes[option].values():
             self._add_entry(p, out)
@@ -398,8 +396,6 @@ class FactoredModel:
             "transitions": {k: {"count": v["count"], "options": sorted(v["options"])}
                             for k, v in self.transitions.items()},
             # keyed by (state, option): replaying states then options orders pairs differently
-            "pair_tries": {(s, o): int(n) for s, o, n in zip(self.pair_state, self.pair_option, self.pair_tries)
-                           if n},
             "pair_eval_results": {(s, o): list(r) for s, o, r in
                                   zip(self.pair_state, self.pair_option, self.pair_eval_results) if r},
         }
@@ -424,8 +420,7 @@ class FactoredModel:
             m.outcome_terminal[out] = term
         m.transitions = {tuple(k): {"count": v["count"], "options": set(v["options"])}
                          for k, v in sd["transitions"].items()}
-        for (state, option), n in sd.get("pair_tries", {}).items():  # older checkpoints: none kept
-            m.pair_tries[m.pair_of(state, option)] = n
+        # older checkpoints: no per-pair windows, or per-pair run counts ("pair_tries", retired) not read
         for (state, option), res in sd.get("pair_eval_results", {}).items():
             m.pair_eval_results[m.pair_of(state, option)].extend(res)
         return m

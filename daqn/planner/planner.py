@@ -6,8 +6,7 @@ and epsilon to use:
 
 - explore options share L0 head 0 and act with epsilon 1;
 - discovered option k uses head k + 1 and epsilon ``max(min_epsilon, 1 - success rate)``
-  over its recent evaluation runs (1.0 before any); ``epsilon_scope="start_state"`` uses the
-  runs started where this run starts once there are ``PAIR_MIN_EVAL_RUNS`` of them;
+  over its recent evaluation runs, wherever they started (1.0 before any);
 - a share ``eval_fraction`` of option runs are evaluation runs at ``min_epsilon``.
 
 Example:
@@ -18,6 +17,7 @@ Example:
 """
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import dataclass
 
@@ -29,8 +29,7 @@ from daqn.planner.value_iteration import ValueIteration
 
 EXPLORE = -1  # option id of a state's explore option
 EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
-EPSILON_SCOPES = ("option", "start_state")  # whose evaluation runs set an option run's epsilon
-PAIR_MIN_EVAL_RUNS = 3  # epsilon_scope=start_state: fewer runs from a start state use the option's rate
+PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
 
 
 class HeadCapacityError(RuntimeError):
@@ -82,21 +81,13 @@ class RMaxPlanner:
             would walk known, safe moves until the episode's step limit. There it explores
             instead (a random run that ends the episode sooner or finds something new). And
             once nothing is left to try anywhere, every budget grows by N_explore.
-        novel_tries: runs of a known option from a state for which an outcome leading to a state
-            never seen keeps the R-Max value (0 = never, the paper; see :class:`ValueIteration`).
-        epsilon_scope: ``"option"`` (the paper: an option's epsilon comes from its recent
-            evaluation runs, wherever they started) or ``"start_state"`` (from those started in
-            the run's own start state, once it has ``PAIR_MIN_EVAL_RUNS``). A head can fail from
-            one start state (one key configuration) while its pooled rate, fed by the others,
-            keeps its epsilon at the floor: it then never explores its way back there.
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
-                 novel_tries: int = 0, epsilon_scope: str = "option"):
+                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state"):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -110,8 +101,7 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success, explore_scope=explore_scope, novel_tries=novel_tries,
-                           epsilon_scope=epsilon_scope)
+                           weak_success=weak_success, explore_scope=explore_scope)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
@@ -120,10 +110,6 @@ class RMaxPlanner:
         if explore_scope not in EXPLORE_SCOPES:
             raise ConfigError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
                              f"{', '.join(EXPLORE_SCOPES)}")
-        if epsilon_scope not in EPSILON_SCOPES:
-            raise ConfigError(f"RMaxPlanner: epsilon_scope={epsilon_scope!r} is unknown; choose one of "
-                             f"{', '.join(EPSILON_SCOPES)}")
-        self.epsilon_per_start = epsilon_scope == "start_state"
         location = None
         self.shared_explore = explore_scope == "local"
         if explore_scope == "local":
@@ -133,7 +119,7 @@ class RMaxPlanner:
             location = self.joint[0]
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=location, novel_tries=novel_tries)
+                                 explore_location=location)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
@@ -219,16 +205,11 @@ class RMaxPlanner:
             out[EXPLORE] = self.vi.vmax
         return out
 
-    def epsilon_of(self, option: int, start_index: int | None = None) -> float:
-        """L0 epsilon of an option run (from state ``start_index``): 1 - recent evaluation
-        success rate, floored at min_epsilon (see ``epsilon_scope``)."""
+    def epsilon_of(self, option: int) -> float:
+        """L0 epsilon of an option: 1 - recent evaluation success rate, floored at min_epsilon."""
         if option == EXPLORE:
             return 1.0
-        rate = None
-        if self.epsilon_per_start and start_index is not None:
-            rate = self.model.pair_success_rate(self.model.pair_of(start_index, option), PAIR_MIN_EVAL_RUNS)
-        if rate is None:
-            rate = self.model.success_rate(option)
+        rate = self.model.success_rate(option)
         return 1.0 if rate is None else max(self.min_epsilon, 1.0 - rate)
 
     def choose(self, abstract, predicates, evaluate: bool | None = None,
@@ -263,7 +244,7 @@ class RMaxPlanner:
         else:
             goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
             ev = evaluate or bool(self.rng.random() < self.eval_fraction)
-            eps = self.min_epsilon if ev else self.epsilon_of(option, s)
+            eps = self.min_epsilon if ev else self.epsilon_of(option)
             head = option + 1
         return OptionChoice(option, head, s, start, preds, goal, eps, ev)
 
@@ -277,7 +258,7 @@ class RMaxPlanner:
         if option not in self.model.applicable_options(s):
             raise ValueError(f"RMaxPlanner.choice_for: option {option} does not apply at state {tuple(start)}")
         goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
-        eps = self.min_epsilon if evaluation else self.epsilon_of(option, s)
+        eps = self.min_epsilon if evaluation else self.epsilon_of(option)
         return OptionChoice(option, option + 1, s, start, preds, goal, eps, bool(evaluation))
 
     # ---------------------------------------------------------------- learning
@@ -311,10 +292,8 @@ class RMaxPlanner:
             self.model.explore_count[choice.start_index] += 1
         else:
             success = self.model.record_outcome(choice.option, diff, reward, terminal, choice.evaluation)
-            pair = self.model.pair_of(choice.start_index, choice.option)
-            self.model.pair_tries[pair] += 1
-            if choice.evaluation:
-                self.model.pair_eval_results[pair].append(success)
+            if choice.evaluation:  # the report's per-(start state, option) windows
+                self.model.pair_eval_results[self.model.pair_of(choice.start_index, choice.option)].append(success)
         if diff:
             self._discover(diff, choice.start_predicates)
         self.model.record_transition(choice.start_index, end, choice.option)
@@ -343,6 +322,13 @@ class RMaxPlanner:
             "vi_sweeps": self.last_sweeps,
             "vi_ms": self.last_replan_ms,
         }
+
+    @classmethod
+    def from_config(cls, config: dict) -> "RMaxPlanner":
+        """A planner built from a checkpoint's ``config``; settings of switches retired since
+        the checkpoint was written are dropped, so the report loads runs of older versions."""
+        params = inspect.signature(cls).parameters
+        return cls(**{k: v for k, v in config.items() if k in params})
 
     def state_dict(self) -> dict:
         """Picklable plain python / numpy checkpoint."""

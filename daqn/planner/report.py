@@ -78,7 +78,7 @@ def main(argv=None) -> dict:
     planner_state = ckpt.get("agent", {}).get("planner")
     if planner_state is None:
         parser.error(f"{path} holds no planner (not a DAQN run)")
-    planner = RMaxPlanner(**planner_state["config"])
+    planner = RMaxPlanner.from_config(planner_state["config"])
     planner.load_state_dict(planner_state)
     spec = _abstraction_of(ckpt.get("config", {}))
     report = {"checkpoint": str(path), "frames": ckpt.get("frames"),

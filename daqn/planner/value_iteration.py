@@ -44,19 +44,11 @@ class ValueIteration:
         explore_location: attribute indices of the location; given, states that an explore run
             cannot tell apart share one budget of ``n_explore`` runs (``explore_scope=local``,
             :mod:`daqn.planner.explore_scope`); ``None`` = one budget per state, the paper.
-        novel_tries: in R-Max planning, an outcome of a known option that leads to a state never
-            seen is worth R-Max (an unseen state is unknown to the model) for the first
-            ``novel_tries`` runs of that option from that state; after them, or with 0 (the
-            default), it counts as no change. Why: a factored option predicts where it leads
-            in a new key configuration ("room 18 sector 2 -> 0", now holding a key), but a state
-            is only ever reached by chance while no value points at it; the cap stops the
-            planner retrying a prediction that does not hold there (the option's outcomes are
-            pooled over every state it applies to).
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
-                 weak_success: float = 0.5, explore_location: tuple | None = None, novel_tries: int = 0):
+                 weak_success: float = 0.5, explore_location: tuple | None = None):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -69,9 +61,6 @@ class ValueIteration:
             raise ValueError(f"ValueIteration: need m_weak >= m and weak_success in [0, 1] "
                              f"(got m_weak={m_weak}, m={m}, weak_success={weak_success})")
         self.m_weak, self.weak_success = m_weak, float(weak_success)
-        if novel_tries < 0:
-            raise ValueError(f"ValueIteration: novel_tries must be >= 0, got {novel_tries}")
-        self.novel_tries = int(novel_tries)
         if explore_location is not None and not len(explore_location):
             raise ValueError("ValueIteration: explore_location needs at least one attribute index")
         self.explore_location = None if explore_location is None else tuple(int(i) for i in explore_location)
@@ -135,26 +124,8 @@ class ValueIteration:
     def _sources(self, model: FactoredModel, a: dict, st: dict, known: np.ndarray) -> np.ndarray:
         """:meth:`optimism_sources` from the structure, statistics and per-pair known flags."""
         out = self.explore_active(model).copy()
-        np.logical_or.at(out, a["pair_state"], ~known | (st["reward_sum"][a["pair_option"]] > 0)
-                         | self._novel_pairs(model, a, st, known))
+        np.logical_or.at(out, a["pair_state"], ~known | (st["reward_sum"][a["pair_option"]] > 0))
         return out & model.alive.view()
-
-    def _novel_entries(self, model: FactoredModel, a: dict) -> np.ndarray:
-        """bool [entries]: the outcome leads to a state never seen and its pair still has
-        novel tries left (``novel_tries``)."""
-        if not self.novel_tries or not len(a["entry_pair"]):
-            return np.zeros(len(a["entry_pair"]), bool)
-        return (a["entry_next"] == UNDISCOVERED) & (model.pair_tries.view()[a["entry_pair"]] < self.novel_tries)
-
-    def _novel_pairs(self, model: FactoredModel, a: dict, st: dict, known: np.ndarray) -> np.ndarray:
-        """bool [P]: a known pair with an outcome, seen alive, that leads to a novel state."""
-        out = np.zeros(len(a["pair_state"]), bool)
-        hit = self._novel_entries(model, a)
-        if hit.any():
-            count = st["outcome_count"][a["entry_outcome"]]
-            hit &= known[a["entry_pair"]] & (count > 0) & (st["outcome_terminal"][a["entry_outcome"]] < count)
-            out[a["entry_pair"][hit]] = True
-        return out
 
     def reaches_optimism(self, model: FactoredModel, state: int) -> bool:
         """True when known options lead from ``state`` to an explore run, an unknown option or
@@ -195,10 +166,9 @@ class ValueIteration:
 
         An outcome of a known option whose target state has never been seen counts as no change
         (the option's outcomes are pooled over every state it applies to, so a prediction need
-        not hold in a new key configuration); valuing such a target optimistically without a
-        cap kept the planner retrying an impossible option forever. Unknown options and explore
-        options carry the optimism instead, and with ``novel_tries`` such targets too, for that
-        many runs of the option from that state.
+        not hold in a new key configuration); valuing such a target optimistically kept the
+        planner retrying an impossible option forever. Unknown options and explore options
+        carry the optimism instead.
         """
         S = model.num_states
         a = self._structure(model)
@@ -220,8 +190,6 @@ class ValueIteration:
             e_pair = a["entry_pair"][keep]
             e_next = a["entry_next"][keep]
             e_next = np.where(e_next == UNDISCOVERED, a["pair_state"][e_pair], e_next)
-            if optimistic:  # a novel target is worth vmax: index S of the extended value vector
-                e_next = np.where(self._novel_entries(model, a)[keep], S, e_next)
             e_out = a["entry_outcome"][keep]
             e_opt = a["entry_option"][keep]
             cnt = st["outcome_count"][e_out]
@@ -241,7 +209,6 @@ class ValueIteration:
         order, has, starts = a["order"], a["states_with_pairs"], a["starts"]
 
         def q_of(V):
-            V = np.append(V, self.vmax)
             s = np.bincount(e_pair, weights=w * V[e_next], minlength=P) if P else np.zeros(0)
             return np.where(known_pair, q_const + s, q_const)
 
