@@ -28,6 +28,8 @@ Usage::
     .venv/bin/python -m benchmarks.sample_efficiency toy_mr_original --frames 5000000
     .venv/bin/python -m benchmarks.sample_efficiency --summarise-only toy_mr   # re-plot, re-summarise
     .venv/bin/python -m benchmarks.sample_efficiency ablation --seeds 0,1 --collect docs/results/data
+    # one cell at a time, two side by side on 2 cores, continued in a later session with --resume
+    .venv/bin/python -m benchmarks.sample_efficiency ablation --agents daqn_no_relabel --seeds 0 [--resume]
     # pipeline smoke test (minutes): tiny budget, one seed, scratch root
     .venv/bin/python -m benchmarks.sample_efficiency four_rooms --seeds 0 --frames 3000 \
         --eval-every 1000 --eval-frames 500 --root /tmp/se_smoke
@@ -112,12 +114,16 @@ def experiments() -> dict[str, Experiment]:
 
 def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
              eval_every: int | None = None, eval_frames: int | None = None,
-             stop_at: float | None = None, agents: list[str] | None = None) -> list[list[str]]:
+             stop_at: float | None = None, agents: list[str] | None = None,
+             resume: bool = False) -> list[list[str]]:
     """The ``daqn-train -m`` command lines of ``exp``: one multirun per agent, seeds swept.
 
     Each runs the experiment's evaluation protocol (``eval=...``); ``eval_every`` / ``eval_frames``
     change its schedule. ``stop_at`` ends each run at its first evaluation reward >= ``stop_at``
-    (frames to solve is all a solved run has left to tell); ``agents`` keeps only those labels.
+    (frames to solve is all a solved run has left to tell); ``agents`` keeps only those labels;
+    ``resume`` continues runs stopped earlier (the same command plus ``resume=true``: each job's
+    directory is fixed by its sweep and job number, and daqn-train refuses a resume that would
+    change a run).
 
     Example:
         >>> cmd = commands(experiments()["four_rooms"], "0,1,2", Path("multirun/se"))[0]
@@ -132,6 +138,7 @@ def commands(exp: Experiment, seeds: str, root: Path, frames: int | None = None,
     if unknown:
         raise ValueError(f"unknown agents {unknown} for {exp.name}; choose from {', '.join(labels)}")
     stop = () if stop_at is None else (f"stop_at_eval_reward={stop_at}",)
+    stop += ("resume=true",) if resume else ()
     schedule = [f"eval={exp.protocol}"]
     schedule += [f"eval.every_frames={eval_every}"] if eval_every is not None else []
     schedule += [f"eval.frames={eval_frames}"] if eval_frames is not None else []
@@ -241,6 +248,7 @@ def main(argv=None) -> int:
     parser.add_argument("--stop-when-solved", action="store_true",
                         help="end each run at its first evaluation reward >= --solve-reward")
     parser.add_argument("--agents", default=None, help="comma-separated agent labels (default all)")
+    parser.add_argument("--resume", action="store_true", help="continue the runs from their checkpoints")
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument("--summarise-only", action="store_true", help="skip training; plot and summarise")
     args = parser.parse_args(argv)
@@ -255,7 +263,7 @@ def main(argv=None) -> int:
             todo = [] if args.summarise_only else commands(
                 exp, args.seeds, root, args.frames, args.eval_every, args.eval_frames,
                 args.solve_reward if args.stop_when_solved else None,
-                args.agents.split(",") if args.agents else None)
+                args.agents.split(",") if args.agents else None, args.resume)
         except ValueError as err:
             parser.error(str(err))
         for cmd in [*todo, plot_command(exp, root, args.stop_when_solved)]:

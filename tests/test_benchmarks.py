@@ -100,7 +100,8 @@ def test_sample_efficiency_can_pick_agents_and_stop_when_solved():
     exp = experiments()["four_rooms"]
     only = commands(exp, "0", Path("/tmp/se"), stop_at=1.0, agents=["daqn"], eval_every=1000)
     assert len(only) == 1 and "agent=daqn" in only[0] and "stop_at_eval_reward=1.0" in only[0]
-    assert "eval=quick" in only[0] and "eval.every_frames=1000" in only[0]
+    assert "eval=quick" in only[0] and "eval.every_frames=1000" in only[0] and "resume=true" not in only[0]
+    assert "resume=true" in commands(exp, "0", Path("/tmp/se"), agents=["daqn"], resume=True)[0]
     assert not any(a.startswith("stop_at") for c in commands(exp, "0", Path("/tmp/se")) for a in c)
     with pytest.raises(ValueError, match="unknown agents"):
         commands(exp, "0", Path("/tmp/se"), agents=["daqn_oracle"])  # Four Rooms runs no oracle
