@@ -156,6 +156,10 @@ class Cases:
         binary.write_bytes(bytes(range(256)))
         return self.fresh_refusal("binary", [f"env.map_file={binary}", "total_frames=900"], "looks binary")
 
+    def resume_without_a_run(self):
+        """``resume=true`` with a forgotten ``hydra.run.dir``: a fresh directory, nothing to resume."""
+        return self.fresh_refusal("forgotten_dir", ["total_frames=900", "resume=true"], "holds no run")
+
     def directory_as_map_file(self):
         return self.fresh_refusal("dir_map", [f"env.map_file={self.work}", "total_frames=900"], "is a directory")
 

@@ -124,7 +124,9 @@ class OpenedRun:
         self.lock.release()
 
 
-def _check_resume(cfg: DictConfig, run_dir: Path) -> dict | None:
+def _check_resume(cfg: DictConfig, run_dir: Path, fresh: bool) -> dict | None:
+    """The checkpoint to resume from; None when the run was killed before its first one.
+    ``fresh``: nothing of a run is in ``run_dir`` (no lock, no ``.hydra/``): nothing to resume."""
     ckpt = Checkpointer(run_dir)
     if not ckpt.exists():
         rows = metrics_rows(run_dir)
@@ -135,6 +137,8 @@ def _check_resume(cfg: DictConfig, run_dir: Path) -> dict | None:
                 f"resume=true but {run_dir} has {rows} rows in {METRICS_FILE} and no checkpoint: resuming "
                 f"would start at frame 0 and drop them. Move {METRICS_FILE} away to start over in this directory"
             )
+        if fresh:
+            raise RunDirError(f"resume=true but {run_dir} holds no run; point hydra.run.dir at the run to resume")
         return None
     state = ckpt.load()
     differences = resume_differences(state.get("config", {}), cfg)
@@ -186,7 +190,8 @@ def open_run(cfg: DictConfig, run_dir: str | os.PathLike) -> OpenedRun:
     opened = OpenedRun(run_dir=run_dir, lock=lock, lock_created=lock_created,
                        checkpointer=Checkpointer(run_dir), state=None)
     try:
-        opened.state = _check_resume(cfg, run_dir) if cfg.resume else _check_new(run_dir)
+        fresh = lock_created and not (run_dir / HYDRA_SUBDIR).exists()
+        opened.state = _check_resume(cfg, run_dir, fresh) if cfg.resume else _check_new(run_dir)
     except BaseException:
         opened.close()
         raise

@@ -102,6 +102,16 @@ def test_resume_without_a_checkpoint_never_drops_metrics_rows(run_copy):
     assert snapshot(run_copy) == before
 
 
+def test_resume_in_a_directory_without_a_run_is_refused(tmp_path):
+    with pytest.raises(RunDirError, match="holds no run; point hydra.run.dir at the run to resume"):
+        open_run(config("total_frames=900", "resume=true"), tmp_path / "typo")
+    assert list((tmp_path / "typo").iterdir()) == []
+    (tmp_path / "killed" / ".hydra").mkdir(parents=True)  # started, killed before any row: starts over
+    opened = open_run(config("total_frames=900", "resume=true"), tmp_path / "killed")
+    opened.close()
+    assert opened.state is None
+
+
 def test_a_damaged_checkpoint_is_refused_naming_the_intact_previous_one(run_copy):
     path = run_copy / "checkpoint.pt"
     data = bytearray(path.read_bytes())
