@@ -124,10 +124,9 @@ class OpenedRun:
         self.lock.release()
 
 
-def _check_resume(cfg: DictConfig, run_dir: Path, fresh: bool) -> dict | None:
+def _check_resume(cfg: DictConfig, run_dir: Path, ckpt: Checkpointer, fresh: bool) -> dict | None:
     """The checkpoint to resume from; None when the run was killed before its first one.
     ``fresh``: nothing of a run is in ``run_dir`` (no lock, no ``.hydra/``): nothing to resume."""
-    ckpt = Checkpointer(run_dir)
     if not ckpt.exists():
         rows = metrics_rows(run_dir)
         if ckpt.previous_path.exists():
@@ -153,9 +152,8 @@ def _check_resume(cfg: DictConfig, run_dir: Path, fresh: bool) -> dict | None:
     return state
 
 
-def _check_new(run_dir: Path) -> None:
+def _check_new(run_dir: Path, ckpt: Checkpointer) -> None:
     rows = metrics_rows(run_dir)
-    ckpt = Checkpointer(run_dir)
     if rows or ckpt.exists() or ckpt.previous_path.exists():
         held = f"{rows} metrics rows" if rows else "a checkpoint"
         raise RunDirError(f"{run_dir} already holds a run ({held}); pass resume=true to continue it "
@@ -191,7 +189,8 @@ def open_run(cfg: DictConfig, run_dir: str | os.PathLike) -> OpenedRun:
                        checkpointer=Checkpointer(run_dir), state=None)
     try:
         fresh = lock_created and not (run_dir / HYDRA_SUBDIR).exists()
-        opened.state = _check_resume(cfg, run_dir, fresh) if cfg.resume else _check_new(run_dir)
+        ckpt = opened.checkpointer
+        opened.state = _check_resume(cfg, run_dir, ckpt, fresh) if cfg.resume else _check_new(run_dir, ckpt)
     except BaseException:
         opened.close()
         raise

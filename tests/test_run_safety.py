@@ -3,7 +3,6 @@
 Most cases open a real run directory in-process (``daqn.run_dir.open_run``, as ``daqn-train``
 does after Hydra); two go through the real command line for its one-line errors.
 """
-import hashlib
 import shutil
 import subprocess
 import sys
@@ -16,6 +15,7 @@ from hydra import compose, initialize_config_dir
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cli import ENV, REPO, read_metrics, train_cmd  # noqa: E402
 
+from benchmarks.faults import snapshot  # noqa: E402 - every file's digest: what 'byte-identical' compares
 from daqn.checkpoint import CheckpointCorruptError, Checkpointer, load, save_atomic, verify  # noqa: E402
 from daqn.config import ConfigError, validate  # noqa: E402
 from daqn.run_dir import RunDirError, open_run  # noqa: E402
@@ -28,12 +28,6 @@ QUICK = ["eval.every_frames=300", "eval.frames=100", "logger.every_frames=200", 
 def config(*overrides):
     with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
         return compose("config", overrides=[*QUICK, *overrides])
-
-
-def snapshot(folder: Path) -> dict:
-    """Every file below ``folder`` with its bytes' digest: what 'byte-identical' compares."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
