@@ -86,9 +86,9 @@ def build_envs(cfg: DictConfig):
 def record_video(agent, cfg: DictConfig, logger: RunLogger, frames: int) -> None:
     """A short greedy evaluation rendered in colour (``render_mode="rgb_array"``), logged as a GIF."""
     env = instantiate(cfg.env, seed=cfg.seed + 7, render_mode="rgb_array", _recursive_=False)
-    gym_env = env.base_env._env
+    base = env.base_env  # a GymEnv: unknown attributes (``render``) reach the gym env it wraps
     images = []
-    agent.evaluate(env, cfg.logger.video_frames, cfg.eval.epsilon, on_step=lambda td: images.append(gym_env.render()))
+    agent.evaluate(env, cfg.logger.video_frames, cfg.eval.epsilon, on_step=lambda td: images.append(base.render()))
     env.close()
     if images:
         logger.log_video("eval_video", np.stack(images), frames)

@@ -167,7 +167,10 @@ def test_update_schedule_counts_frames():
 def test_non_finite_loss_raises_and_leaves_parameters():
     learner = make_learner(learning_starts=1)
     replay = random_replay(20)
-    replay.storage._storage["next", "option_reward"][:] = float("nan")
+    data = replay.storage[: len(replay)].clone()
+    data["next", "option_reward"].fill_(float("nan"))
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), sampler=RandomSampler())
+    replay.extend(data.exclude("index"))
     before = learner.loss_module.value_network_params.clone()
     with pytest.raises(FloatingPointError, match="non-finite"):
         learner.step(replay, 4)

@@ -9,6 +9,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import Binary, Categorical, Unbounded
 from torchrl.envs.utils import check_env_specs
 
+from daqn import fast_paths
 from daqn.abstraction.option_signal import OptionSignalTransform
 from daqn.abstraction.projection import checked_projection
 from daqn.agents.learner import DQNLearner, make_optimizer
@@ -119,7 +120,9 @@ def test_policy_still_rejects_bad_input():
         policy(td)
 
 
-def test_info_reader_casts_python_values_and_checks_shapes():
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "fallback"])
+def test_info_reader_casts_python_values_and_checks_shapes(fast, monkeypatch):
+    monkeypatch.setattr(fast_paths, "ENABLED", fast)  # the public set must behave the same
     spec = {"room": Unbounded((), dtype=torch.int64), "keys_collected": Binary(n=2, shape=(2,), dtype=torch.bool)}
     reader = TrueStateInfoReader(list(spec), spec=spec)
     td = reader({"room": 3, "keys_collected": [True, False], "other": 1.0}, TensorDict())

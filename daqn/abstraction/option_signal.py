@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from daqn.abstraction.transform import fast_set
+from daqn.fast_paths import fast_set
 
 __all__ = ["option_signal", "OptionSignalTransform"]
 

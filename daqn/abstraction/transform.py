@@ -3,21 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
 from daqn.abstraction.projection import checked_projection
+from daqn.fast_paths import fast_set  # noqa: F401 - also imported from here by older code
 
 __all__ = ["AbstractStateTransform"]
-
-
-def fast_set(td: TensorDictBase, key, value: torch.Tensor) -> None:
-    """``td.set`` without re-validating a tensor we built with the right shape and device."""
-    if type(td) is TensorDict and isinstance(key, str):
-        td._set_str(key, value, inplace=False, validated=True)
-    else:
-        td.set(key, value)
 
 
 class AbstractStateTransform(Transform):

@@ -17,7 +17,6 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyMemmapStorage, LazyTensorStorage
 
 __all__ = ["FrameRing"]
 
@@ -28,8 +27,9 @@ class FrameRing:
     Args:
         capacity: number of frame slots.
         frame_shape: shape of one frame, e.g. ``(84, 84)`` or ``(6, H, W)``.
-        storage: ``"memory"`` (TorchRL ``LazyTensorStorage``) or ``"memmap"``
-            (TorchRL ``LazyMemmapStorage`` in ``scratch_dir``).
+        storage: ``"memory"`` (a ``TensorDict`` in RAM) or ``"memmap"`` (memory-mapped files in
+            ``scratch_dir``, laid out as TorchRL's ``LazyMemmapStorage`` does). The ring owns its
+            ``TensorDict``, so reads and writes need no storage internals.
         scratch_dir: folder for memmap files (required for ``"memmap"``).
 
     Example:
@@ -50,30 +50,21 @@ class FrameRing:
             raise ValueError(f"FrameRing: capacity must be >= 1, got {capacity}")
         self.capacity = int(capacity)
         self.frame_shape = tuple(int(d) for d in frame_shape)
-        if storage == "memory":
-            self._storage = LazyTensorStorage(self.capacity)
-        elif storage == "memmap":
-            if scratch_dir is None:
-                raise ValueError("FrameRing: storage='memmap' needs a scratch_dir")
-            self._storage = LazyMemmapStorage(self.capacity, scratch_dir=str(scratch_dir))
-        else:
+        if storage not in ("memory", "memmap"):
             raise ValueError(f"FrameRing: storage must be 'memory' or 'memmap', got {storage!r}")
+        if storage == "memmap" and scratch_dir is None:
+            raise ValueError("FrameRing: storage='memmap' needs a scratch_dir")
+        # Allocated eagerly (nbytes() is exact before the first write), untouched pages stay
+        # virtual as in LazyTensorStorage / LazyMemmapStorage; slot 0 is zeroed as before.
+        row = TensorDict({"pixels": torch.zeros(1, *self.frame_shape, dtype=torch.uint8),
+                          "prev_delta": torch.zeros(1, dtype=torch.int32)}, [1])
+        if storage == "memory":
+            data = torch.empty_like(row.expand(self.capacity))
+        else:
+            data = row.expand(self.capacity).memmap_like(prefix=str(scratch_dir), existsok=False)
+        data[:1] = row
+        self._data = data
         self.written = 0  # serial of the next frame to write
-        # Allocate eagerly so nbytes() is exact before the first write.
-        self._storage.set(
-            torch.arange(1),
-            TensorDict(
-                {
-                    "pixels": torch.zeros(1, *self.frame_shape, dtype=torch.uint8),
-                    "prev_delta": torch.zeros(1, dtype=torch.int32),
-                },
-                [1],
-            ),
-        )
-
-    @property
-    def _data(self) -> TensorDict:
-        return self._storage._storage
 
     def write(self, frames: torch.Tensor, prev_delta: torch.Tensor) -> torch.Tensor:
         """Append ``frames`` [N, *frame_shape] (uint8); return their serials (int64 [N]).
@@ -94,10 +85,8 @@ class FrameRing:
                 f"FrameRing.write: {n} frames in one write exceed the ring capacity {self.capacity}"
             )
         serials = torch.arange(self.written, self.written + n, dtype=torch.int64)
-        self._storage.set(
-            serials % self.capacity,
-            TensorDict({"pixels": frames, "prev_delta": prev_delta.to(torch.int32)}, [n]),
-        )
+        self._data[serials % self.capacity] = TensorDict(
+            {"pixels": frames, "prev_delta": prev_delta.to(torch.int32)}, [n])
         self.written += n
         return serials
 

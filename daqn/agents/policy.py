@@ -15,6 +15,8 @@ from torchrl.data import Categorical, Composite, TensorSpec
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import QValueModule
 
+from daqn.fast_paths import has_forward_hooks
+
 
 class OptionEpsilonGreedy(TensorDictModuleBase):
     """Replace the greedy action by a uniform random one with probability ``epsilon`` per sample.
@@ -120,15 +122,17 @@ class OptionGreedyPolicy(TensorDictSequential):
     """
 
     def _direct_path_ok(self, tensordict) -> bool:
-        if type(tensordict) is not TensorDict or self.inplace is False or self._select_before_return:
+        if type(tensordict) is not TensorDict or self.inplace not in (None, True):  # False / "empty": new outputs
             return False
         modules = tuple(self.module)
-        if any(m._forward_hooks or m._forward_pre_hooks for m in (self, *modules)):
+        if has_forward_hooks(self, *modules):
             return False
-        key = tuple(map(id, modules))
+        key = (tuple(map(id, modules)), tuple(self.out_keys))
         cached = self.__dict__.get("_direct_layout")
         if cached is None or cached[0] != key:  # the module structure is checked once
-            cached = (key, _is_standard_layout(modules))
+            # after select_out_keys() the general path writes only the selected keys
+            all_out = {k for m in modules for k in m.out_keys}
+            cached = (key, _is_standard_layout(modules) and set(self.out_keys) == all_out)
             self.__dict__["_direct_layout"] = cached
         return cached[1]
 

@@ -21,6 +21,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
+from daqn import fast_paths
 from daqn.agents.frame_storage import FrameRing
 from daqn.errors import ConfigError
 
@@ -377,14 +378,16 @@ class OptionReplayBuffer:
     def _draw(self, n: int) -> TensorDictBase:
         """``self._rb.sample(n)`` without its locks and transform plumbing (~1/3 of its time).
 
-        Same sampler call on the same generator and the same storage rows, so the same draws.
+        Same public sampler call on the same generator and the same storage rows, so the same
+        draws (``fast_paths.ENABLED = False`` takes ``rb.sample``). The buffer is built here with
+        a ``RandomSampler`` and no sample unit; a transform or generation tracking takes ``rb.sample``.
         """
         rb = self._rb
-        if (len(rb._transform) or getattr(rb, "_sample_unit", None) is not None
-                or getattr(rb._writer, "tracks_generations", False)):
+        if not fast_paths.ENABLED or len(rb.transform) or getattr(rb.writer, "tracks_generations", False):
             return rb.sample(n)
-        index, _ = rb._sampler.sample(rb._storage, n)
-        meta = rb._storage.get(index)
+        storage = rb.storage
+        index, _ = rb.sampler.sample(storage, n)
+        meta = storage.get(index)
         meta.set("index", index)
         return meta
 
@@ -400,7 +403,7 @@ class OptionReplayBuffer:
 
     def column(self, name: str) -> torch.Tensor:
         """Stored column ``name`` (flat storage name, e.g. ``"run_end_l1_state"``) of the committed rows."""
-        return torch.as_tensor(self._rb.storage._storage[name][: len(self)])
+        return torch.as_tensor(self._rb.storage[: len(self)].get(name))
 
     def _sample_intact(self, bs: int) -> tuple[TensorDictBase, torch.Tensor]:
         stored = self._rb.storage[: len(self)]

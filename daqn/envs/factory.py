@@ -23,6 +23,7 @@ from torchrl.envs.gym_like import default_info_dict_reader
 
 from daqn.abstraction.option_signal import OptionSignalTransform
 from daqn.abstraction.transform import AbstractStateTransform
+from daqn.fast_paths import fast_set
 
 __all__ = ["make_env", "wrap_with_abstraction", "resolve_projection", "ENV_NAMES"]
 
@@ -68,7 +69,7 @@ class TrueStateInfoReader(default_info_dict_reader):
                             f"its spec expects {shape}"
                         )
                     tensor = tensor.reshape(shape)
-            tensordict._set_str(key, tensor, inplace=False, validated=True)
+            fast_set(tensordict, key, tensor)
         return tensordict
 
 
@@ -176,7 +177,8 @@ def _grid_env(name, seed=None, device=None, step_cap=500, abstraction=None, use_
     from daqn.abstraction.gridworld import GridWorldProjection
 
     default = functools.partial(GridWorldProjection, use_sectors=use_sectors)
-    projection = resolve_projection(abstraction, base._env.unwrapped, default=default)
+    # GymEnv forwards unknown attributes to the gym env it wraps (documented on TorchRL's _EnvWrapper)
+    projection = resolve_projection(abstraction, base.unwrapped, default=default)
     extra = {} if "lives" in projection.info_keys else {"lives": Unbounded((), dtype=torch.int64)}
     env = wrap_with_abstraction(base, projection, step_cap=step_cap, extra_info_keys=extra, lives_key="lives")
     if seed is not None:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from daqn.fast_paths import fast_set
 from daqn.planner.planner import EXPLORE, OptionChoice, RMaxPlanner
 
 
@@ -121,7 +122,7 @@ class PlannerCollector:
         values["option_steps"] = steps if dev is None else steps.to(dev)
         if type(td) is TensorDict and td.batch_size == self.batch_shape:
             for key, value in values.items():  # shapes and device are right by construction
-                td._set_str(key, value, inplace=False, validated=True)
+                fast_set(td, key, value)
         else:
             td.update(values)
 

@@ -23,19 +23,22 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from daqn import fast_paths
+
 CORE = 9  # GridState fields that define the dynamics (without step count / last action)
 
 
 def gym_envs_of(env) -> list:
     """The unwrapped gymnasium grid env(s) behind a TorchRL env (single or SerialEnv)."""
-    if hasattr(env, "_envs") and isinstance(getattr(env, "_envs"), list) and env._envs:
-        return [e for sub in env._envs for e in gym_envs_of(sub)]
+    subs = fast_paths.serial_env_members(env)
+    if subs:
+        return [e for sub in subs for e in gym_envs_of(sub)]
     base = getattr(env, "base_env", env)
-    gym_env = getattr(base, "_env", None)
-    if gym_env is None or not hasattr(gym_env, "unwrapped"):
+    gym_env = getattr(base, "unwrapped", None)  # a TorchRL gym wrapper forwards it to the gym env
+    if gym_env is None or not hasattr(gym_env, "get_state"):
         raise TypeError(
             f"OracleL0: cannot reach a gymnasium env from {type(env).__name__}; expected a "
-            f"TransformedEnv around GymEnv (env.base_env._env) or an in-process SerialEnv of those "
+            f"TransformedEnv around GymEnv (env.base_env.unwrapped) or an in-process SerialEnv of those "
             f"(ParallelEnv workers live in other processes)"
         )
     u = gym_env.unwrapped
