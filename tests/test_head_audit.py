@@ -2,7 +2,7 @@
 import numpy as np
 import torch
 
-from daqn.agents.head_audit import rollout, start_cells
+from daqn.head_audit import rollout, start_cells
 from daqn.envs.factory import make_env
 from daqn.planner.oracle import gym_envs_of
 

@@ -198,3 +198,90 @@ def test_bad_arguments_raise_clear_errors():
     td["action"] = td["action"].float()
     with pytest.raises(TypeError, match="int64"):
         loss(td)
+
+
+def four_rooms_rollout(steps=40, seed=0):
+    """A real Four Rooms episode (random actions, truncated at ``steps``) with one Q head."""
+    from daqn.envs import make_env
+
+    env = make_env("four_rooms", seed=seed, max_steps=steps)
+    try:
+        torch.manual_seed(seed)
+        td = env.rollout(steps, break_when_any_done=True)
+    finally:
+        env.close()
+    assert td["next", "done"][-1].all()  # Reward2GoTransform needs whole episodes
+    td["option"] = torch.zeros(td.shape, dtype=torch.long)  # daqn's planner writes it; one head here
+    return td
+
+
+def test_trains_on_a_stock_replay_buffer_with_reward2go_mc_returns():
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.envs.transforms import Reward2GoTransform
+
+    from daqn.agents.qnet import GridMLP
+
+    rollout = four_rooms_rollout()
+    rollout["next", "reward"][-1] = 1.0  # a reward to return-to-go (random walks rarely reach the goal)
+    r2g = Reward2GoTransform(gamma=GAMMA, in_keys=[("next", "reward")], out_keys=["mc_return"], done_key="done")
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=16, transform=r2g)
+    rb.extend(rollout)
+    mc = rb.storage[: len(rollout)]["mc_return"].squeeze(-1)
+    torch.testing.assert_close(mc, GAMMA ** torch.arange(len(rollout) - 1, -1, -1, dtype=torch.float32))
+
+    q = make_q_module(GridMLP(tuple(rollout["observation"].shape[1:]), hidden=(32,)), num_actions=4, capacity=2)
+    loss = DDQNMMCLoss(q, gamma=GAMMA, beta=BETA)
+    loss.set_keys(reward=("next", "reward"), terminated=("next", "terminated"))
+    optim = torch.optim.Adam(loss.parameters(), lr=1e-2)
+    before = loss.value_network_params.clone().detach()
+    target_before = loss.target_value_network_params.clone().detach()
+    for _ in range(3):
+        sample = rb.sample()
+        out = loss(sample)
+        assert torch.isfinite(out["loss"]) and out["loss"] > 0
+        assert sample["td_error"].shape == (16,)
+        optim.zero_grad()
+        out["loss"].backward()
+        optim.step()
+    after = loss.value_network_params.detach()
+    assert any(not torch.equal(before[k], after[k]) for k in before.keys(True, True))
+    assert all(torch.equal(target_before[k], loss.target_value_network_params[k])
+               for k in target_before.keys(True, True))  # only HardUpdate moves the target
+
+
+def test_a_sample_without_option_or_mc_return_names_them_and_how_to_make_them():
+    from daqn.agents.loss import MissingKeysError
+    from daqn.agents.qnet import GridMLP
+
+    rollout = four_rooms_rollout(steps=8)
+    q = make_q_module(GridMLP(tuple(rollout["observation"].shape[1:]), hidden=(8,)), num_actions=4, capacity=2)
+    loss = DDQNMMCLoss(q)
+    for drop, expected in (("mc_return", "Reward2GoTransform"), ("option", "planner")):
+        td = rollout.clone()
+        td["mc_return"] = torch.zeros(td.shape)
+        del td[drop]
+        with pytest.raises(KeyError, match=expected) as err:
+            loss(td)
+        assert isinstance(err.value, MissingKeysError) and repr(drop) in str(err.value).splitlines()[0]
+    td = rollout.exclude("option")  # both missing: both named
+    with pytest.raises(KeyError) as err:
+        loss(td)
+    first = str(err.value).splitlines()[0]
+    assert "'option'" in first and "'mc_return'" in first
+    td = rollout.clone()
+    td["mc_return"] = torch.zeros(td.shape)
+    del td["next", "observation"]
+    with pytest.raises(KeyError, match="value network"):
+        loss(td)
+
+
+def test_make_value_estimator_refuses_with_the_reason():
+    from torchrl.objectives import ValueEstimators
+
+    loss, _ = make_loss()
+    assert DDQNMMCLoss.default_value_estimator is None
+    for value_type in (None, ValueEstimators.TD0, ValueEstimators.TDLambda):
+        with pytest.raises(NotImplementedError, match="mixed Monte-Carlo.*Reward2GoTransform.*DQNLoss"):
+            loss.make_value_estimator(value_type)
+    with pytest.raises(NotImplementedError, match="no TorchRL value estimator"):
+        loss.value_estimator  # noqa: B018 - the property builds the default estimator

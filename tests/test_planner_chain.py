@@ -294,7 +294,7 @@ def test_per_start_state_windows_are_kept_but_the_epsilon_is_the_options():
 
 
 def test_report_lists_the_start_state_a_head_fails_from():
-    from daqn.planner.report import planner_report
+    from daqn.planner_report import planner_report
 
     planner, a, a2, o_b = _one_head_two_start_states()
     report = planner_report(planner, ["room", "x", "collected", "door"])

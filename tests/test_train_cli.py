@@ -56,9 +56,9 @@ def test_tensorboard_and_offline_wandb_write_their_files(finished_run, pattern):
 
 
 def test_planner_report_reads_the_checkpoint(finished_run):
-    """``python -m daqn.planner.report RUN_DIR``: the run's planner, its attributes named."""
+    """``python -m daqn.planner_report RUN_DIR``: the run's planner, its attributes named."""
     run_dir, _ = finished_run
-    proc = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(run_dir)], cwd=REPO, env=ENV,
+    proc = subprocess.run([sys.executable, "-m", "daqn.planner_report", str(run_dir)], cwd=REPO, env=ENV,
                           capture_output=True, text=True, timeout=300, check=True)
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     ckpt = load(run_dir / "checkpoint.pt")
@@ -70,15 +70,15 @@ def test_planner_report_reads_the_checkpoint(finished_run):
     assert report["explore_runs"] + report["option_tries"] == stats["option_runs"]
     assert 0 <= report["option_tries_past_m"] <= report["option_tries"]
     assert all(e["state"].startswith("room=") for e in report["exploring"])
-    missing = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(run_dir / "nope")], cwd=REPO,
+    missing = subprocess.run([sys.executable, "-m", "daqn.planner_report", str(run_dir / "nope")], cwd=REPO,
                              env=ENV, capture_output=True, text=True, timeout=300)
     assert missing.returncode != 0 and "no checkpoint" in missing.stderr
 
 
 def test_head_audit_rolls_every_known_head_out_from_every_start_cell(finished_run):
-    """``python -m daqn.agents.head_audit RUN_DIR``: one greedy rollout per option and start cell."""
+    """``python -m daqn.head_audit RUN_DIR``: one greedy rollout per option and start cell."""
     run_dir, _ = finished_run
-    proc = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir), "--min-tries", "1",
+    proc = subprocess.run([sys.executable, "-m", "daqn.head_audit", str(run_dir), "--min-tries", "1",
                            "--max-steps", "30", "--max-listed", "1000"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=300,
                           check=True)
     audit = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -95,10 +95,10 @@ def test_head_audit_rolls_every_known_head_out_from_every_start_cell(finished_ru
     rates = [o["success"] for o in audit["options"]]
     assert audit["mean_success"] == pytest.approx(sum(rates) / len(rates))
     assert rates == sorted(rates)  # weakest first
-    missing = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir / "nope")], cwd=REPO,
+    missing = subprocess.run([sys.executable, "-m", "daqn.head_audit", str(run_dir / "nope")], cwd=REPO,
                             env=ENV, capture_output=True, text=True, timeout=300)
     assert missing.returncode != 0 and "no checkpoint" in missing.stderr
-    bad = subprocess.run([sys.executable, "-m", "daqn.agents.head_audit", str(run_dir), "--epsilon", "2"], cwd=REPO,
+    bad = subprocess.run([sys.executable, "-m", "daqn.head_audit", str(run_dir), "--epsilon", "2"], cwd=REPO,
                          env=ENV, capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "--epsilon" in bad.stderr
 
@@ -151,7 +151,7 @@ def test_tools_load_checkpoints_written_before_keys_were_added(finished_run, tmp
     assert old.returncode == 0, old.stderr[-2000:]
     strip = lambda proc: {k: v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items() if k != "checkpoint"}
     assert strip(old) == strip(new)
-    report = subprocess.run([sys.executable, "-m", "daqn.planner.report", str(tmp_path)], cwd=REPO, env=ENV,
+    report = subprocess.run([sys.executable, "-m", "daqn.planner_report", str(tmp_path)], cwd=REPO, env=ENV,
                             capture_output=True, text=True, timeout=300)
     assert report.returncode == 0, report.stderr[-2000:]
 

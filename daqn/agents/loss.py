@@ -16,6 +16,23 @@ Both Q evaluations of s' use the transition's own option head. By default the re
 terminal flag are the option signal (``("next", "option_reward")``, ``("next", "option_done")``);
 ``set_keys(reward=("next", "reward"), terminated=("next", "terminated"))`` gives the plain
 Double DQN + MMC baseline on the env reward. Truncation never masks bootstrapping.
+
+On data from a stock TorchRL buffer (keys as in :class:`DDQNMMCLoss`'s docstring)::
+
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.envs.transforms import Reward2GoTransform
+
+    rollout["option"] = torch.zeros(rollout.shape, dtype=torch.long)  # one head; daqn's planner writes it
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=32, transform=Reward2GoTransform(
+        gamma=0.99, in_keys=[("next", "reward")], out_keys=["mc_return"], done_key="done"))
+    rb.extend(rollout)  # whole episodes: the return-to-go is computed when they are written
+    loss = DDQNMMCLoss(q_module, gamma=0.99)
+    loss.set_keys(reward=("next", "reward"), terminated=("next", "terminated"))
+    loss(rb.sample())["loss"].backward()
+
+For DAQN's option runs use ``in_keys=[("next", "option_reward")], done_key="option_done"`` and keep
+the default keys (``Reward2GoTransform`` ends a return only at that one done flag; daqn's
+:class:`~daqn.agents.replay.OptionReplayBuffer` also ends it at option truncation and episode end).
 """
 from __future__ import annotations
 
@@ -29,6 +46,30 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+#: how to produce each key the loss reads, by its ``_AcceptedKeys`` field
+_KEY_HINTS = {
+    "action": "the int64 index of the action taken (categorical action spec)",
+    "option": ("the int64 Q-head index of the transition, written by daqn's planner (PlannerCollector) "
+               "at collection time; for data without options (one head) write "
+               "td['option'] = torch.zeros(td.shape, dtype=torch.long)"),
+    "reward": ("written by daqn's OptionSignalTransform (make_env installs it) for the default "
+               "('next', 'option_reward'); on the env reward use "
+               "loss.set_keys(reward=('next', 'reward'), terminated=('next', 'terminated'))"),
+    "terminated": ("written by daqn's OptionSignalTransform for the default ('next', 'option_done'); "
+                   "on the env's flag use loss.set_keys(terminated=('next', 'terminated'))"),
+    "mc_return": ("the discounted return-to-go of the transition's (option) episode: computed by daqn's "
+                  "OptionReplayBuffer, or, on a stock replay buffer, by its transform "
+                  "torchrl.envs.transforms.Reward2GoTransform(gamma, in_keys=[<reward key>], "
+                  "out_keys=['mc_return'], done_key=<done flag>) when whole episodes are extended"),
+}
+
+
+class MissingKeysError(KeyError):
+    """A ``KeyError`` whose message prints as written (``KeyError`` shows the ``repr`` of it)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 class DDQNMMCLoss(LossModule):
@@ -50,7 +91,10 @@ class DDQNMMCLoss(LossModule):
     ``mc_return`` and the ``"next"`` entries (observation, reward, terminated); shapes
     ``[B]`` or ``[B, 1]`` are both accepted for the scalars. The output holds ``loss`` (mean over
     the batch) and ``q_mean``; ``td_error`` (``|Q(s,a) - y_mix|``, shape ``[B]``) is written into
-    the input tensordict for prioritized replay.
+    the input tensordict for prioritized replay. A sample lacking any of ``in_keys`` raises
+    :class:`MissingKeysError` (a ``KeyError``) naming each missing key and how to produce it; the
+    module docstring gives the recipe for a stock ``TensorDictReplayBuffer``. There is no TorchRL
+    value estimator (:meth:`make_value_estimator` explains why).
 
     Example:
         >>> from daqn.agents.qnet import GridMLP, make_q_module
@@ -81,6 +125,8 @@ class DDQNMMCLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    #: None: no TorchRL value estimator; the mixed target is computed in forward (see make_value_estimator)
+    default_value_estimator = None
     out_keys = ["loss", "q_mean"]
 
     value_network: TensorDictModule
@@ -125,6 +171,26 @@ class DDQNMMCLoss(LossModule):
         # No TorchRL value estimator: the target is computed in forward(); just refresh in_keys.
         self._in_keys = None
 
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        """Refused: this loss has no TorchRL value estimator (``default_value_estimator`` is None).
+
+        The target is the paper's mixed Monte-Carlo / Double DQN target, computed in ``forward``:
+        ``(1 - beta) * (r + gamma * (1 - terminal) * Q_target(s', argmax_a Q_online(s', a))) + beta * R_MC``
+        with s' evaluated by the transition's own option head. TorchRL's estimators (TD0, TD1,
+        TD(lambda), GAE, VTrace) compute ``r + gamma * V(s')`` from one value network and cannot
+        express the online/target argmax, the per-option head or the Monte-Carlo mix.
+        """
+        raise NotImplementedError(
+            f"DDQNMMCLoss.make_value_estimator({value_type!r}): this loss takes no TorchRL value estimator. "
+            "Its target is the paper's mixed Monte-Carlo / Double DQN target, computed in forward(): "
+            "(1 - beta) * (r + gamma * (1 - terminal) * Q_target(s', argmax_a Q_online(s', a))) + beta * mc_return, "
+            "with s' scored by the transition's own option head; TorchRL's estimators (TD0, TD1, TDLambda, GAE, "
+            "VTrace) only compute r + gamma * V(s') from one value network. Instead set the discount and the mix "
+            "on the loss (DDQNMMCLoss(..., gamma=, beta=, double_dqn=, action_gap=), or loss.gamma = ...), "
+            "produce mc_return with torchrl.envs.transforms.Reward2GoTransform on the replay buffer, "
+            "or use torchrl.objectives.DQNLoss (one head, no Monte-Carlo mix) with a TorchRL value estimator."
+        )
+
     @property
     def in_keys(self):
         if self._in_keys is None:
@@ -138,10 +204,32 @@ class DDQNMMCLoss(LossModule):
             )
         return self._in_keys
 
+    def _missing_keys_error(self, tensordict: TensorDictBase) -> MissingKeysError:
+        """The error naming every key of ``in_keys`` that ``tensordict`` lacks, and how to make it."""
+        fields = {getattr(self.tensor_keys, name): name for name in _KEY_HINTS}
+        net_keys = set(self.value_network.in_keys)
+        missing = [key for key in self.in_keys if tensordict.get(key, None) is None]
+        if not missing and tensordict.get("next", None) is None:
+            missing = ["next"]
+        lines = []
+        for key in missing:
+            if key in fields:
+                hint = _KEY_HINTS[fields[key]]
+            elif key in net_keys or (isinstance(key, tuple) and key[0] == "next"):
+                hint = "an input of the value network (its in_keys), for s and, under 'next', for s'"
+            else:
+                hint = "see DDQNMMCLoss.set_keys"
+            lines.append(f"  {key!r}: {hint}")
+        present = sorted(str(k) for k in tensordict.keys(True, True))
+        return MissingKeysError(
+            f"DDQNMMCLoss: the input tensordict lacks {', '.join(repr(k) for k in missing)} "
+            f"(remap keys with loss.set_keys):\n" + "\n".join(lines) + f"\n  present: {', '.join(present)}"
+        )
+
     def _get(self, tensordict: TensorDictBase, key: NestedKey, batch_shape: torch.Size) -> torch.Tensor:
         value = tensordict.get(key, None)
         if value is None:
-            raise KeyError(f"DDQNMMCLoss: key {key!r} not found in the input tensordict (see set_keys)")
+            raise self._missing_keys_error(tensordict)
         if value.shape == (*batch_shape, 1):
             value = value.squeeze(-1)
         if value.shape != batch_shape:
@@ -164,16 +252,20 @@ class DDQNMMCLoss(LossModule):
             raise TypeError(f"DDQNMMCLoss: action must be an int64 index, got {action.dtype}")
         option = tensordict.get(keys.option, None)
         if option is None:
-            raise KeyError(f"DDQNMMCLoss: key {keys.option!r} not found in the input tensordict")
+            raise self._missing_keys_error(tensordict)
         reward = self._get(tensordict, keys.reward, batch_shape).float()
         terminated = self._get(tensordict, keys.terminated, batch_shape).bool()
         mc_return = self._get(tensordict, keys.mc_return, batch_shape).float()
         next_td = tensordict.get("next", None)
         if next_td is None:
-            raise KeyError("DDQNMMCLoss: the input tensordict has no 'next' entry")
+            raise self._missing_keys_error(tensordict)
 
-        current = tensordict.select(*self.value_network.in_keys, strict=False)
-        next_in = next_td.select(*self.value_network.in_keys, strict=False).clone(False)
+        net_keys = self.value_network.in_keys
+        current = tensordict.select(*net_keys, strict=False)
+        next_in = next_td.select(*net_keys, strict=False).clone(False)
+        if any(current.get(k, None) is None for k in net_keys) or any(
+                next_in.get(k, None) is None for k in net_keys if k != keys.option):
+            raise self._missing_keys_error(tensordict)
         next_in.set(keys.option, option)
         batch_size = current.numel()
         # One online pass over [s, s']: Q(s, .) for the loss and, detached, Q(s', .) for the

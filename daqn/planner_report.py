@@ -1,6 +1,6 @@
 """What a run's L1 planner has learnt and where its option runs went, read from a checkpoint.
 
-``python -m daqn.planner.report RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object: the
+``python -m daqn.planner_report RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object: the
 figures that explain a stalled run (docs/results.md, Toy MR): states per value of each attribute,
 explore runs spent and the states still exploring, option tries past the m that make an
 option known (known options walking to the next frontier: travel), the weakest options, and

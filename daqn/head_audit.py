@@ -5,7 +5,7 @@ evaluation runs it happened to get, from the cells where those runs started. Rol
 head out from every floor cell of every state where the option applies shows where a head has
 not learnt (results.md, Toy MR: heads that walk into a wall where their runs rarely start).
 
-``python -m daqn.agents.head_audit RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object:
+``python -m daqn.head_audit RUN_DIR`` (or a ``checkpoint.pt``) prints one JSON object:
 ``mean_success`` over the audited options and, per option, the share of start cells from
 which the head (greedy, or at ``--epsilon``) reached the goal, the mean steps it took, how
 the other rollouts ended (``other`` abstract state, ``died``, ``timeout``) and its three weakest
