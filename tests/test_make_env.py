@@ -186,3 +186,81 @@ def test_a_map_of_ones_own_is_paired_with_its_own_sectors_or_none(tmp_path):
     alone = gym.make("daqn/ToyMR-v0", map_file=str(lone)).unwrapped
     assert alone.sector_file is None and alone.sector_map is None
     assert Path(gym.make("daqn/ToyMR-v0").unwrapped.sector_file).name == "toy_mr_abs.txt"
+
+
+def time_limits(gym_env) -> list:
+    """The step limits of the ``TimeLimit`` wrappers in a gymnasium wrapper stack."""
+    from gymnasium.wrappers import TimeLimit
+
+    limits = []
+    while hasattr(gym_env, "env"):
+        if isinstance(gym_env, TimeLimit):
+            limits.append(gym_env._max_episode_steps)
+        gym_env = gym_env.env
+    return limits
+
+
+@pytest.mark.parametrize("env_id", ["daqn/FourRooms-v0", "daqn/ToyMR-v0"])
+def test_gym_ids_show_the_env_step_limit(env_id):
+    import inspect
+
+    import gymnasium as gym
+
+    import daqn  # noqa: F401 - registers the ids
+    from daqn.envs.gridworld import GridWorldEnv
+
+    default = inspect.signature(GridWorldEnv).parameters["max_steps"].default
+    env = gym.make(env_id)
+    assert default == 10_000 and time_limits(env) == [default] and env.spec.max_episode_steps == default
+    assert env.unwrapped.max_steps == default
+    env = gym.make(env_id, max_steps=7)
+    assert time_limits(env) == [7] and env.spec.max_episode_steps == 7
+    env = gym.make(env_id, max_steps=None)  # the paper's Toy MR: no limit, no TimeLimit
+    assert time_limits(env) == [] and env.spec.max_episode_steps is None and env.unwrapped.max_steps == float("inf")
+    # not on the registered spec, where gym.make would stack it on top of any max_steps asked for
+    assert gym.spec(env_id).max_episode_steps is None
+
+
+def test_the_gym_time_limit_keeps_the_env_flags_on_a_terminal_last_step(tmp_path):
+    import gymnasium as gym
+
+    import daqn  # noqa: F401 - registers the ids
+
+    path = tmp_path / "corridor.txt"
+    path.write_text("0 0 2 1\nS0\n\n1 0 1 1\nG\n")  # two steps right reach the goal room
+    RIGHT = 1
+    env = gym.make("daqn/FourRooms-v0", map_file=str(path), max_steps=2)
+    env.reset(seed=0)
+    assert env.step(RIGHT)[2:4] == (False, False)
+    assert env.step(RIGHT)[2:4] == (True, False)  # terminal on the limit's step: not truncated too
+    env.reset(seed=0)
+    LEFT = 3  # off the map's edge: no move
+    assert env.step(LEFT)[2:4] == (False, False) and env.step(LEFT)[2:4] == (False, True)
+    env = gym.make("daqn/FourRooms-v0", map_file=str(path), max_steps=1)
+    env.reset(seed=0)
+    assert env.step(RIGHT)[2:4] == (False, True)
+
+
+@pytest.mark.parametrize("name", ["four_rooms", "toy_mr"])
+def test_make_env_and_the_training_configs_keep_their_step_limits(name):
+    from hydra import compose, initialize_config_dir
+
+    from daqn.train import CONF_DIR, build_envs
+
+    for max_steps, limits in ((None, []), (3, [3]), (20_000, [20_000])):
+        env = make_env(name, max_steps=max_steps)
+        assert time_limits(env.base_env._env) == limits
+        assert env.base_env._env.unwrapped.max_steps == (float("inf") if max_steps is None else max_steps)
+        env.close()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        cfgs = {protocol: compose("config", overrides=[f"env={name}", f"eval={protocol}", "collector.num_envs=1"])
+                for protocol in ("quick", "original")}
+    for protocol, eval_limit in (("quick", 10_000), ("original", 4_500)):
+        assert cfgs[protocol].env.max_steps == 10_000
+        env, eval_env = build_envs(cfgs[protocol])
+        try:
+            for e, limit in ((env, 10_000), (eval_env, eval_limit)):
+                assert e.base_env._env.unwrapped.max_steps == limit and time_limits(e.base_env._env) == [limit]
+        finally:
+            env.close()
+            eval_env.close()
