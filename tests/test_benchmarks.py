@@ -28,6 +28,15 @@ def test_loop_fps_runs_both_loops_at_the_same_update_ratio():
     assert out["timed_frames_per_loop"] == 64
 
 
+def test_recipe_fps_times_both_presets_at_the_same_update_ratio():
+    from benchmarks.recipe_fps import measure_recipe_fps
+
+    small = ("agent.learner.learning_starts=32", "agent.replay.capacity=4000", "agent.network.head_capacity=20")
+    out = measure_recipe_fps(round_frames=64, rounds=1, common=small)
+    assert out["fps_ratio_daqn_over_paper"] == pytest.approx(out["daqn_fps_cpu"] / out["daqn_paper_fps_cpu"], rel=0.01)
+    assert out["timed_updates"] == {"daqn_paper": 16, "daqn": 16}
+
+
 def test_loop_fps_rejects_bad_sizes():
     with pytest.raises(ValueError, match="round_frames"):
         measure_loop_fps(round_frames=4, rounds=1)
