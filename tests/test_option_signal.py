@@ -134,3 +134,22 @@ def test_transform_life_lost_key_absent_means_no_loss():
     td = env.reset()
     td.update(dict(action=torch.tensor(0)))
     assert not env.step(td)["next", "option_done"].item()
+
+
+def test_numpy_and_torch_arrays_give_the_same_signal():
+    """The transform computes on numpy views on CPU and on tensors elsewhere: one rule, both kinds."""
+    import numpy as np
+
+    from daqn.abstraction.option_signal import _signal
+
+    g = torch.Generator().manual_seed(0)
+    start, nxt = torch.randint(0, 2, (64, 3), generator=g), torch.randint(0, 2, (64, 3), generator=g)
+    goal = torch.randint(0, 2, (64, 3), generator=g)
+    term, lost, trunc = (torch.rand(64, 1, generator=g) < 0.2 for _ in range(3))
+    steps = torch.randint(0, 10, (64,), generator=g)
+    torch_out = _signal(torch, start, goal, nxt, (term, lost), trunc, steps, 8)
+    numpy_out = _signal(np, start.numpy(), goal.numpy(), nxt.numpy(), (term.numpy(), lost.numpy()),
+                        trunc.numpy(), steps.numpy(), 8)
+    for a, b in zip(torch_out, numpy_out):
+        assert a.dtype == b.dtype and torch.equal(a, b)
+    assert torch_out[0].sum() > 0 and torch_out[1].sum() > 0 and torch_out[2].sum() > 0  # every flag occurs

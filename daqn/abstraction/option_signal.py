@@ -21,12 +21,34 @@ from daqn.fast_paths import fast_set
 __all__ = ["option_signal", "OptionSignalTransform"]
 
 
-def _flag(x, like: torch.Tensor) -> torch.Tensor:
-    """Broadcast a bool flag (python, [*B] or [*B, 1]) to shape ``like`` ([*B, 1])."""
-    t = torch.as_tensor(x, dtype=torch.bool, device=like.device)
-    if t.ndim == like.ndim - 1:
-        t = t.unsqueeze(-1)
-    return t.expand_as(like)
+def _signal(xp, start, goal, nxt, ends, truncated, steps, step_cap: int):
+    """The option signal, computed once for numpy arrays (``xp=numpy``: a few microseconds on CPU)
+    or torch tensors (``xp=torch``: any device). ``ends``: the flags that end the option's episode
+    (terminated, life lost); flags may be None (False) or shaped ``[*B]``, ``[*B, 1]`` or
+    broadcastable; ``goal`` None is an explore option; ``steps`` None counts 0."""
+    if start.shape != nxt.shape or (goal is not None and goal.shape != nxt.shape):
+        raise ValueError(
+            f"option_signal: start {tuple(start.shape)}, goal {None if goal is None else tuple(goal.shape)} "
+            f"and next_abstract {tuple(nxt.shape)} must have the same shape [*B, N]"
+        )
+    flag_shape = tuple(nxt.shape[:-1]) + (1,)
+
+    def flag(x):  # -> [*B, 1]
+        if tuple(x.shape) != flag_shape and x.ndim == len(flag_shape) - 1:
+            x = x[..., None]
+        return x if tuple(x.shape) == flag_shape else xp.broadcast_to(x, flag_shape)
+
+    done = (nxt != start).any(-1)[..., None]
+    for extra in ends:
+        if extra is not None:
+            done = done | flag(extra)
+    capped = flag((steps if steps is not None else xp.zeros_like(done[..., 0], dtype=xp.int64)) + 1 >= step_cap)
+    if truncated is not None:
+        capped = capped | flag(truncated)
+    reached = xp.zeros_like(done) if goal is None else (nxt == goal).all(-1)[..., None]
+    if xp is np:
+        return torch.from_numpy(reached.astype(np.float32)), torch.from_numpy(done), torch.from_numpy(capped & ~done)
+    return reached.to(torch.float32), done, capped & ~done
 
 
 def option_signal(start, goal, next_abstract, terminated, truncated, option_steps, step_cap, life_lost=False):
@@ -48,21 +70,12 @@ def option_signal(start, goal, next_abstract, terminated, truncated, option_step
         (tensor([[1.]]), tensor([[True]]), tensor([[False]]))
     """
     start, goal, nxt = (torch.as_tensor(x) for x in (start, goal, next_abstract))
-    if not (start.shape == goal.shape == nxt.shape):
-        raise ValueError(
-            f"option_signal: start {tuple(start.shape)}, goal {tuple(goal.shape)} and next_abstract "
-            f"{tuple(nxt.shape)} must have the same shape [*B, N]"
-        )
     if step_cap is None or int(step_cap) < 1:
         raise ValueError(f"option_signal: step_cap must be >= 1, got {step_cap!r}")
-    like = torch.zeros(start.shape[:-1] + (1,), dtype=torch.bool, device=start.device)
-    reached = (nxt == goal).all(-1, keepdim=True)
-    left = (nxt != start).any(-1, keepdim=True)
-    done = left | _flag(terminated, like) | _flag(life_lost, like)
+    flags = (torch.as_tensor(x, dtype=torch.bool, device=start.device) for x in (terminated, truncated, life_lost))
+    terminated, truncated, life_lost = flags
     steps = torch.as_tensor(option_steps, device=start.device)
-    capped = _flag((steps + 1) >= int(step_cap), like)
-    trunc = (capped | _flag(truncated, like)) & ~done
-    return reached.to(torch.float32), done, trunc
+    return _signal(torch, start, goal, nxt, (terminated, life_lost), truncated, steps, int(step_cap))
 
 
 class OptionSignalTransform(Transform):
@@ -121,73 +134,23 @@ class OptionSignalTransform(Transform):
         else:
             goal = tensordict.get(self.goal_key, None)
             steps = tensordict.get(self.steps_key, None)
-        terminated = next_tensordict.get("terminated", None)
-        truncated = next_tensordict.get("truncated", None)
-        life_lost = None
+        ends = [next_tensordict.get("terminated", None)]
         if self.life_lost_key is not None:
-            life_lost = next_tensordict.get(self.life_lost_key, None)
-        lives = None
+            ends.append(next_tensordict.get(self.life_lost_key, None))
         if self.lives_key is not None:
             before, after = tensordict.get(self.lives_key, None), next_tensordict.get(self.lives_key, None)
             if before is not None and after is not None:
-                lives = (before, after)
+                ends.append(after < before)
+        truncated = next_tensordict.get("truncated", None)
         if nxt.device.type == "cpu" and start.device.type == "cpu":
-            out = self._signal_numpy(start, goal, nxt, terminated, truncated, steps, life_lost, lives)
+            arrays = [None if v is None else v.numpy() for v in (start, goal, nxt, truncated, steps, *ends)]
+            start, goal, nxt, truncated, steps, *ends = arrays
+            out = _signal(np, start, goal, nxt, ends, truncated, steps, self.step_cap)
         else:
-            out = self._signal_torch(start, goal, nxt, terminated, truncated, steps, life_lost, lives)
+            out = _signal(torch, start, goal, nxt, ends, truncated, steps, self.step_cap)
         for key, value in zip((self.reward_key, self.done_key, self.truncated_key), out):
             fast_set(next_tensordict, key, value)
         return next_tensordict
-
-    def _signal_numpy(self, start, goal, nxt, terminated, truncated, steps, life_lost, lives):
-        """The option signal with numpy on CPU tensors: a few microseconds instead of ~20 torch ops."""
-        a_next, a_start = nxt.numpy(), start.numpy()
-        a_goal = None if goal is None else goal.numpy()
-        if a_start.shape != a_next.shape or (a_goal is not None and a_goal.shape != a_next.shape):
-            raise ValueError(
-                f"option_signal: start {tuple(a_start.shape)}, goal "
-                f"{None if a_goal is None else tuple(a_goal.shape)} and next_abstract "
-                f"{tuple(a_next.shape)} must have the same shape [*B, N]"
-            )
-        flag_shape = a_next.shape[:-1] + (1,)
-
-        def flag(x):  # like _flag: [*B] or [*B, 1] (or broadcastable) -> [*B, 1]
-            arr = np.asarray(x, bool)
-            if arr.shape == flag_shape:
-                return arr
-            if arr.ndim == len(flag_shape) - 1:
-                arr = arr[..., None]
-            return arr if arr.shape == flag_shape else np.broadcast_to(arr, flag_shape)
-
-        reached = np.zeros(flag_shape, bool) if a_goal is None else (a_next == a_goal).all(-1, keepdims=True)
-        done = (a_next != a_start).any(-1, keepdims=True)
-        if terminated is not None:
-            done |= flag(terminated.numpy())
-        if life_lost is not None:
-            done |= flag(life_lost.numpy())
-        if lives is not None:
-            done |= flag(lives[1].numpy() < lives[0].numpy())
-        steps_taken = 0 if steps is None else steps.numpy()
-        capped = flag(steps_taken + 1 >= self.step_cap)
-        if truncated is not None:
-            capped = capped | flag(truncated.numpy())
-        trunc = capped & ~done
-        return torch.from_numpy(reached.astype(np.float32)), torch.from_numpy(done), torch.from_numpy(trunc)
-
-    def _signal_torch(self, start, goal, nxt, terminated, truncated, steps, life_lost, lives):
-        if goal is None:
-            goal = torch.full_like(start, -1)
-        if steps is None:
-            steps = torch.zeros(start.shape[:-1], dtype=torch.int64, device=start.device)
-        like = torch.zeros(nxt.shape[:-1] + (1,), dtype=torch.bool, device=nxt.device)
-        terminated = like if terminated is None else terminated
-        truncated = like if truncated is None else truncated
-        lost = like.clone()
-        if life_lost is not None:
-            lost |= _flag(life_lost, like)
-        if lives is not None:
-            lost |= _flag(lives[1] < lives[0], like)
-        return option_signal(start, goal, nxt, terminated, truncated, steps, self.step_cap, lost)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         shape = tensordict_reset.batch_size + (1,)
