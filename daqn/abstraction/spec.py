@@ -15,10 +15,43 @@ from typing import Mapping, Sequence, Union
 import numpy as np
 import torch
 
-__all__ = ["Attribute", "AbstractionSpec", "Diff"]
+__all__ = ["Attribute", "AbstractionSpec", "Diff", "diff_between", "diff_applies", "apply_diff"]
 
 #: A hashable attribute difference: ``((attr_index, from, to), ...)`` sorted by index.
 Diff = tuple
+
+
+def diff_between(start, end, joint: tuple = ()) -> Diff:
+    """The paper's Diff(s, s'): ``((i, s_i, s'_i), ...)`` for every attribute that changed.
+
+    ``joint`` lists groups of attribute indices that are one attribute of the paper (room and
+    sector make its "location"): when any member changes, every member enters the diff, the
+    unchanged ones as ``(i, v, v)``. So "sector 0 -> 2" learnt in room 5 is "location (5, 0) ->
+    (5, 2)" and applies to room 5 only, while keys and doors stay factored out of it.
+    """
+    start = np.asarray(start, dtype=np.int64).reshape(-1)
+    end = np.asarray(end, dtype=np.int64).reshape(-1)
+    if start.shape != end.shape:
+        raise ValueError(f"diff_between: shapes differ, start {start.shape} vs end {end.shape}")
+    changed = set(np.flatnonzero(start != end).tolist())
+    for group in joint:
+        if changed.intersection(group):
+            changed.update(group)
+    return tuple((int(i), int(start[i]), int(end[i])) for i in sorted(changed))
+
+
+def diff_applies(state, diff: Diff) -> bool:
+    """True when every triple's ``from`` value matches ``state``."""
+    return all(int(state[i]) == a for i, a, _ in diff)
+
+
+def apply_diff(state, diff: Diff) -> tuple:
+    """The state after applying ``diff`` (caller checks :func:`diff_applies` first)."""
+    out = list(int(v) for v in state)
+    for i, _, b in diff:
+        out[i] = b
+    return tuple(out)
+
 
 VectorLike = Union[torch.Tensor, np.ndarray, Sequence[int]]
 
@@ -200,26 +233,22 @@ class AbstractionSpec:
         return k
 
     # ------------------------------------------------------------ Diff logic
-    def diff(self, s: VectorLike, s2: VectorLike) -> Diff:
-        """The paper's Diff(s, s'): ``((i, s_i, s'_i), ...)`` for every changed attribute."""
-        a, b = self.key(s), self.key(s2)
-        return tuple((i, x, y) for i, (x, y) in enumerate(zip(a, b)) if x != y)
+    def diff(self, s: VectorLike, s2: VectorLike, joint: tuple = ()) -> Diff:
+        """The paper's Diff(s, s') of two checked states (:func:`diff_between`)."""
+        return diff_between(self.key(s), self.key(s2), joint)
 
     def apply(self, s: VectorLike, diff: Diff):
         """Apply ``diff`` to ``s``; ``None`` if it does not apply (some ``s[i] != from``)."""
-        out = list(self.key(s))
-        for i, frm, to in diff:
+        state = self.key(s)
+        for i, _, to in diff:
             if not 0 <= i < self.num_attributes:
                 raise ValueError(f"apply: attribute index {i} out of range 0..{self.num_attributes - 1}")
-            if out[i] != frm:
-                return None
             if not 0 <= to < self._attrs[i].size:
                 raise ValueError(
                     f"apply: attribute {self._attrs[i].name!r} target value {to} outside its domain "
                     f"0..{self._attrs[i].size - 1}"
                 )
-            out[i] = to
-        return tuple(out)
+        return apply_diff(state, diff) if diff_applies(state, diff) else None
 
     def describe(self, s: VectorLike) -> str:
         """Human-readable ``"room=3 sector=1 keys_held=0 ..."`` for logs and graph labels."""

@@ -26,40 +26,9 @@ from collections import deque
 
 import numpy as np
 
-Diff = tuple  # tuple of (attr_index, from_value, to_value) triples, sorted by attr_index
+from daqn.abstraction.spec import Diff, apply_diff, diff_applies, diff_between  # noqa: F401 (re-exported)
+
 UNDISCOVERED = -1  # next-state index of an outcome that leads to a state not yet seen
-
-
-def diff_between(start, end, joint: tuple = ()) -> Diff:
-    """The paper's Diff(s, s'): ``((i, s_i, s'_i), ...)`` for every attribute that changed.
-
-    ``joint`` lists groups of attribute indices that are one attribute of the paper (room and
-    sector make its "location"): when any member changes, every member enters the diff, the
-    unchanged ones as ``(i, v, v)``. So "sector 0 -> 2" learnt in room 5 is "location (5, 0) ->
-    (5, 2)" and applies to room 5 only, while keys and doors stay factored out of it.
-    """
-    start = np.asarray(start, dtype=np.int64).reshape(-1)
-    end = np.asarray(end, dtype=np.int64).reshape(-1)
-    if start.shape != end.shape:
-        raise ValueError(f"diff_between: shapes differ, start {start.shape} vs end {end.shape}")
-    changed = set(np.flatnonzero(start != end).tolist())
-    for group in joint:
-        if changed.intersection(group):
-            changed.update(group)
-    return tuple((int(i), int(start[i]), int(end[i])) for i in sorted(changed))
-
-
-def diff_applies(state, diff: Diff) -> bool:
-    """True when every triple's ``from`` value matches ``state``."""
-    return all(int(state[i]) == a for i, a, _ in diff)
-
-
-def apply_diff(state, diff: Diff) -> tuple:
-    """The state after applying ``diff`` (caller checks :func:`diff_applies` first)."""
-    out = list(int(v) for v in state)
-    for i, _, b in diff:
-        out[i] = b
-    return tuple(out)
 
 
 class GrowArray:
