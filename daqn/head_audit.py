@@ -22,6 +22,7 @@ import torch
 
 from daqn.envs.gridworld.maps import DOOR, KEY, TRAP
 from daqn.planner.oracle import gym_envs_of
+from daqn.planner.planner import head_of
 
 
 def start_cells(grid_env, projection, abstract) -> list:
@@ -88,7 +89,7 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
     per_option = []
     try:
         for o in range(model.num_options):
-            if model.tries[o] < min_tries or o + 1 >= qnet.num_heads:
+            if model.tries[o] < min_tries or head_of(o) >= qnet.num_heads:
                 continue
             outcomes, goal_steps, by_state = Counter(), [], []
             for s in (model.pair_state[p] for p in model.option_pairs[o]):  # the states it applies in
@@ -97,7 +98,7 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
                 goal = model.goal_of(s, o)
                 reached = 0
                 for state in cells_of[s]:
-                    end, steps = rollout(grid_env, projection, qnet, o + 1, state, goal, max_steps, epsilon, rng)
+                    end, steps = rollout(grid_env, projection, qnet, head_of(o), state, goal, max_steps, epsilon, rng)
                     outcomes[end] += 1
                     if end == "goal":
                         goal_steps.append(steps)

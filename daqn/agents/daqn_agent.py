@@ -21,7 +21,7 @@ from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
 from daqn.agents.success_replay import SuccessReplay
 from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
-from daqn.planner.planner import RMaxPlanner
+from daqn.planner.planner import RMaxPlanner, head_of, heads_needed
 
 L0_KINDS = ("dqn", "oracle")
 
@@ -45,7 +45,7 @@ class HeadAllocator(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         model = self.planner.model
-        needed = model.num_options + 1  # head 0 is shared by the explore options
+        needed = heads_needed(model.num_options)
         if needed > self.qnet.num_heads:
             self.qnet.ensure_heads(needed)
         if self.learner is not None:
@@ -54,7 +54,7 @@ class HeadAllocator(TensorDictModuleBase):
             for option in range(self._next_option, model.num_options):
                 sibling = sibling_option(model, option, self.planner.joint)
                 if sibling is not None:
-                    self.learner.copy_head(sibling + 1, option + 1)
+                    self.learner.copy_head(head_of(sibling), head_of(option))
                     self.copied[option] = sibling
             self._next_option = max(self._next_option, model.num_options)
         return tensordict

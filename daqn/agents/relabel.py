@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDictBase
 
 from daqn.planner.model import FactoredModel
+from daqn.planner.planner import head_of
 
 __all__ = ["OptionRelabeler", "tag_l1_states", "RELABEL_KEYS"]
 
@@ -88,13 +89,13 @@ class OptionRelabeler:
             s = start[i]
             if s < 0:
                 continue
-            candidates = [o for o in model.applicable_options(s) if o + 1 < heads]
+            candidates = [o for o in model.applicable_options(s) if head_of(o) < heads]
             if not candidates:
                 continue
             o = candidates[int(self.rng.integers(len(candidates)))]
             goal = model.goal_of(s, o)
             picked.append(i)
-            new_head.append(o + 1)
+            new_head.append(head_of(o))
             new_reward.append(float(nxt[i] >= 0 and model.state_attrs[nxt[i]] == goal))
             new_success.append(float(end[i] >= 0 and model.state_attrs[end[i]] == goal))
         if not picked:

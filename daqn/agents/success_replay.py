@@ -28,6 +28,7 @@ import torch
 from tensordict import TensorDictBase
 
 from daqn.planner.model import FactoredModel
+from daqn.planner.planner import head_of
 
 __all__ = ["SuccessReplay"]
 
@@ -38,7 +39,7 @@ class SuccessReplay:
     Args:
         replay: the :class:`~daqn.agents.replay.OptionReplayBuffer` (stores the relabel keys).
         model: callable returning the planner's :class:`~daqn.planner.model.FactoredModel`.
-        num_heads: callable giving the number of L0 heads allocated (option ``o`` uses head ``o + 1``).
+        num_heads: callable giving the number of L0 heads allocated (:func:`~daqn.planner.planner.head_of`).
         fraction: share of each batch drawn from successful runs (0 = the paper).
         gamma: discount of the recomputed Monte-Carlo return (the replay's).
         rebuild_every: calls between two rebuilds of the index.
@@ -93,7 +94,7 @@ class SuccessReplay:
             self.rebuild()
         self._calls += 1
         heads = int(self.num_heads())
-        groups = [g for g in self._groups if g[0] + 1 < heads]
+        groups = [g for g in self._groups if head_of(g[0]) < heads]
         k = int(round(self.fraction * batch.shape[0]))
         if not groups or k == 0:
             return batch
@@ -109,7 +110,7 @@ class SuccessReplay:
             option, _, gs, ge = wanted[i]
             if (s, e) == (gs, ge):  # not overwritten by a later run since the rebuild
                 keep.append(j)
-                heads_of.append(option + 1)
+                heads_of.append(head_of(option))
         if not keep:
             return batch
         rows = rows[torch.tensor(keep)]

@@ -28,6 +28,17 @@ from daqn.planner.model import FactoredModel, apply_diff, diff_between
 from daqn.planner.value_iteration import ValueIteration
 
 EXPLORE = -1  # option id of a state's explore option
+EXPLORE_HEAD = 0  # the L0 head every explore option shares
+
+
+def head_of(option: int) -> int:
+    """The L0 head of a planner option: explore options share head 0, option k has head k + 1."""
+    return EXPLORE_HEAD if option == EXPLORE else option + 1
+
+
+def heads_needed(num_options: int) -> int:
+    """L0 heads that ``num_options`` discovered options and the explore head take."""
+    return num_options + 1
 EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
 PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
 
@@ -240,13 +251,12 @@ class RMaxPlanner:
         start = np.asarray(self.model.state_attrs[s], np.int64)
         preds = np.asarray(self.model.state_preds[s], bool)
         if option == EXPLORE:
-            goal, eps, ev, head = np.full_like(start, -1), 1.0, False, 0
+            goal, eps, ev = np.full_like(start, -1), 1.0, False
         else:
             goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
             ev = evaluate or bool(self.rng.random() < self.eval_fraction)
             eps = self.min_epsilon if ev else self.epsilon_of(option)
-            head = option + 1
-        return OptionChoice(option, head, s, start, preds, goal, eps, ev)
+        return OptionChoice(option, head_of(option), s, start, preds, goal, eps, ev)
 
     def choice_for(self, abstract, predicates, option: int, evaluation: bool = False) -> OptionChoice:
         """An OptionChoice for a given option (scripted runs, tests); the option must apply."""
@@ -254,12 +264,12 @@ class RMaxPlanner:
         start = np.asarray(self.model.state_attrs[s], np.int64)
         preds = np.asarray(self.model.state_preds[s], bool)
         if option == EXPLORE:
-            return OptionChoice(EXPLORE, 0, s, start, preds, np.full_like(start, -1), 1.0, False)
+            return OptionChoice(EXPLORE, EXPLORE_HEAD, s, start, preds, np.full_like(start, -1), 1.0, False)
         if option not in self.model.applicable_options(s):
             raise ValueError(f"RMaxPlanner.choice_for: option {option} does not apply at state {tuple(start)}")
         goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
         eps = self.min_epsilon if evaluation else self.epsilon_of(option)
-        return OptionChoice(option, option + 1, s, start, preds, goal, eps, bool(evaluation))
+        return OptionChoice(option, head_of(option), s, start, preds, goal, eps, bool(evaluation))
 
     # ---------------------------------------------------------------- learning
     def _discover(self, diff, predicates) -> int:
@@ -267,9 +277,9 @@ class RMaxPlanner:
         if o is not None:
             return o
         k = self.model.num_options
-        if k + 1 >= self.head_capacity:
+        if head_of(k) >= self.head_capacity:
             raise HeadCapacityError(
-                f"RMaxPlanner: discovering option {k} needs L0 head {k + 1}, but head_capacity="
+                f"RMaxPlanner: discovering option {k} needs L0 head {head_of(k)}, but head_capacity="
                 f"{self.head_capacity} allows heads 0..{self.head_capacity - 1}; raise it for the planner "
                 f"and the Q-network together, e.g. agent.network.head_capacity={2 * self.head_capacity} "
                 f"(a stopped run resumes from its checkpoint with the larger value: same command plus "
