@@ -234,3 +234,16 @@ def test_the_report_rebuilds_a_planner_from_an_older_checkpoint_config():
     with pytest.raises(TypeError):
         RMaxPlanner(**config)
     assert RMaxPlanner.from_config(config).config == planner.config
+
+
+def test_agent_maps_joint_attribute_names_and_refuses_unknown_ones():
+    from daqn.abstraction import AbstractionSpec, Attribute
+    from daqn.agents.daqn_agent import joint_group
+    from daqn.errors import ConfigError
+
+    rooms_only = AbstractionSpec([Attribute("room", 4), Attribute("keys_held", 2)], [])
+    with_sectors = AbstractionSpec([Attribute("keys_held", 2), Attribute("room", 4), Attribute("sector", 3)], [])
+    assert joint_group(with_sectors, ["room", "sector"]) == [1, 2]
+    assert joint_group(rooms_only, ["room", "sector"]) == [0]  # the default keeps what exists
+    with pytest.raises(ConfigError, match="'place'.*room, keys_held"):
+        joint_group(rooms_only, ["room", "place"])  # a name of one's own must exist

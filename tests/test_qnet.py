@@ -109,3 +109,12 @@ def test_make_q_module_reads_observation_and_option():
     assert td["action_value"].shape == (4, 5)
     with pytest.raises(ValueError, match="feature_dim"):
         make_q_module(torch.nn.Flatten(), num_actions=5)
+
+
+def test_grid_mlp_takes_a_scalar_observation():
+    trunk = GridMLP(())  # e.g. FrozenLake's cell index
+    out = trunk(torch.tensor([3, 7, 0]))
+    assert out.shape == (3, 256)
+    assert not torch.equal(out[0], out[1])  # the value reaches the network
+    with pytest.raises(ValueError, match="positive sizes"):
+        GridMLP((6, 0))

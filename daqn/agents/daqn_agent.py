@@ -19,9 +19,10 @@ from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
 from daqn.agents.success_replay import SuccessReplay
+from daqn.config import PlannerConfig
 from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
-from daqn.planner.planner import RMaxPlanner, head_of, heads_needed
+from daqn.planner.planner import EXPLORE_HEAD, RMaxPlanner, head_of, heads_needed
 
 L0_KINDS = ("dqn", "oracle")
 
@@ -77,7 +78,7 @@ class EvalEpsilon(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         eps = tensordict.get("epsilon")
-        explore = tensordict.get("option").reshape(eps.shape) == 0
+        explore = tensordict.get("option").reshape(eps.shape) == EXPLORE_HEAD
         tensordict.set("epsilon", torch.where(explore, eps, eps.clamp(max=self.epsilon)))
         return tensordict
 
@@ -102,7 +103,7 @@ class DAQNAgent:
             rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
             eval_fraction=planner.eval_fraction, success_window=planner.success_window,
             min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
-            joint_attributes=[[spec.index(n) for n in planner.joint_attributes if n in spec.attributes]],
+            joint_attributes=[joint_group(spec, planner.joint_attributes)],
             m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
         )
         self.replay = self.learner = None
@@ -264,6 +265,18 @@ class _Sequence(TensorDictModuleBase):
         for module in self.modules_:
             tensordict = module(tensordict)
         return tensordict
+
+
+def joint_group(spec, names) -> list[int]:
+    """Indices of ``agent.planner.joint_attributes`` in the abstraction. The default, the paper's
+    location ``[room, sector]``, keeps whichever of the two the abstraction has; names of your own
+    must all exist (a typo would silently factor the location apart)."""
+    names = list(names)
+    missing = [n for n in names if n not in spec.attributes]
+    if missing and names != PlannerConfig().joint_attributes:
+        raise ConfigError(f"agent.planner.joint_attributes names {missing}, which the abstraction does not have; "
+                          f"its attributes: {', '.join(spec.attributes)}")
+    return [spec.index(n) for n in names if n in spec.attributes]
 
 
 def _option_signal(env):

@@ -70,7 +70,8 @@ class NatureCNN(nn.Module):
 class GridMLP(nn.Module):
     """Small MLP trunk for the compact grid observation (uint8 0/1 planes, e.g. ``[6, H, W]``).
 
-    The last ``len(obs_shape)`` dims are flattened; everything before them is batch.
+    The last ``len(obs_shape)`` dims are flattened; everything before them is batch. A scalar
+    observation (``obs_shape=()``, e.g. a cell index) is one input.
 
     Args:
         obs_shape: shape of one observation, e.g. ``(6, 11, 11)``.
@@ -85,8 +86,8 @@ class GridMLP(nn.Module):
     def __init__(self, obs_shape: Sequence[int], hidden: Sequence[int] = (256, 256)):
         super().__init__()
         self.obs_shape = tuple(int(s) for s in obs_shape)
-        if not self.obs_shape or any(s < 1 for s in self.obs_shape):
-            raise ValueError(f"GridMLP: obs_shape must be non-empty positive sizes, got {obs_shape}")
+        if any(s < 1 for s in self.obs_shape):
+            raise ValueError(f"GridMLP: obs_shape must be positive sizes, got {obs_shape}")
         if not hidden:
             raise ValueError("GridMLP: hidden must name at least one layer size")
         layers: list[nn.Module] = []
@@ -104,8 +105,8 @@ class GridMLP(nn.Module):
                 f"GridMLP: expected observation [..., {', '.join(map(str, self.obs_shape))}], "
                 f"got shape {tuple(observation.shape)}"
             )
-        x = observation.flatten(observation.ndim - nd).float()
-        return self.mlp(x)
+        x = observation.unsqueeze(-1) if nd == 0 else observation.flatten(observation.ndim - nd)
+        return self.mlp(x.float())
 
 
 class MultiHeadQNet(nn.Module):
