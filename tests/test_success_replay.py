@@ -55,7 +55,7 @@ def test_the_loop_trains_on_successful_runs(agent):
 def test_every_replaced_row_is_a_step_of_a_run_that_reached_its_options_goal(agent):
     success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
                             fraction=1.0, gamma=agent.replay.gamma, seed=3)
-    out = success(agent.replay.sample(256))
+    out = success.sample(256)
     assert success.drawn > 200  # all 256 but rows whose frames were overwritten
     check_rows(agent, out, success.drawn)
 
@@ -70,7 +70,7 @@ def test_draws_are_balanced_over_the_options_not_over_rows(agent):
     assert len(rows_per_option) >= 2
     drawn = Counter()
     for _ in range(20):
-        drawn.update(success(agent.replay.sample(200))["option"].tolist())
+        drawn.update(success.sample(200)["option"].tolist())
     heads = {o + 1 for o in rows_per_option}
     assert set(drawn) == heads
     groups = Counter(o + 1 for o, _, _, _ in success._groups)  # an option is drawn per start state it has
@@ -91,7 +91,7 @@ def test_rows_overwritten_since_the_rebuild_are_not_replayed():
         agent.replay.extend(tag_l1_states(batch, agent.planner.model))
     success._groups, success._calls = stale, 1  # no rebuild at the next call
     before = success.drawn
-    out = success(agent.replay.sample(32))
+    out = success.sample(32)
     check_rows(agent, out, success.drawn - before)
 
 
@@ -109,3 +109,20 @@ def test_a_checkpoint_keeps_the_draws_and_the_index_is_rebuilt_on_load(agent):
     assert torch.equal(resumed.success.generator.get_state(), agent.success.generator.get_state())
     assert resumed.success._calls == 0 and not resumed.success._groups  # rebuilt at its first batch
     env.close()
+
+
+def test_the_uniform_rows_go_through_then_and_the_successful_rows_keep_their_option(agent):
+    seen = []
+
+    def then(rows):
+        seen.append(rows.shape[0])
+        rows.get("option").fill_(0)  # in place: must reach the batch
+        return rows
+
+    success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
+                            fraction=0.25, gamma=agent.replay.gamma, seed=5, then=then)
+    out = success.sample(32)
+    n = success.drawn
+    assert 0 < n <= 8 and seen == [32 - n]
+    assert (out["option"][n:] == 0).all()
+    check_rows(agent, out, n)

@@ -130,10 +130,10 @@ class DAQNAgent:
                                   extra_keys=RELABEL_KEYS if self.tags_l1_states else ())
         self.success = None
         if success_fraction:  # rejects a fraction outside [0, 1]
+            # the learner samples through it; it relabels the uniformly drawn rows itself
             self.success = SuccessReplay(self.replay, lambda: self.planner.model, lambda: self.qnet.num_heads,
-                                         success_fraction, learner.gamma, seed=seed + 1)
-        transforms = [t for t in (self.relabel, self.success) if t is not None]
-        self.learner = make_learner(q, learner, optim, batch_transform=_chain(transforms) if transforms else None)
+                                         success_fraction, learner.gamma, seed=seed + 1, then=self.relabel)
+        self.learner = make_learner(q, learner, optim, batch_transform=self.relabel if self.success is None else None)
         self.heads = HeadAllocator(self.planner, self.qnet, self.learner if network.head_init == "sibling" else None)
         self.policy = _Sequence(self.heads, greedy)
         eval_heads = HeadAllocator(self.planner, self.qnet)
@@ -153,7 +153,7 @@ class DAQNAgent:
         if self.tags_l1_states:
             tag_l1_states(batch, self.planner.model)
         self.replay.extend(batch)
-        out = self.learner.step(self.replay, batch.numel())
+        out = self.learner.step(self.replay if self.success is None else self.success, batch.numel())
         return [out["loss"]] if out else []
 
     def evaluate(self, env, frames: int, epsilon: float = 0.01, on_step=None, report: dict | None = None) -> float:
@@ -238,18 +238,6 @@ class DAQNAgent:
             if self.success is not None and "success_replay" in state:
                 self.success.load_state_dict(state["success_replay"])
             self.heads.copied = dict(state.get("head_copies", {}))  # older checkpoints: none kept
-
-
-def _chain(transforms: list):
-    """One batch transform applying ``transforms`` in order (relabelling, then success replay)."""
-    if len(transforms) == 1:
-        return transforms[0]
-
-    def apply(batch):
-        for transform in transforms:
-            batch = transform(batch)
-        return batch
-    return apply
 
 
 class _Sequence(TensorDictModuleBase):

@@ -357,22 +357,35 @@ class OptionReplayBuffer:
         """Transitions waiting for their option to end."""
         return sum(chunk["action"].shape[0] for chunks in self._pending for chunk in chunks)
 
-    def sample(self, batch_size: int | None = None) -> TensorDict:
-        """Draw transitions uniformly, rebuilding stacks and next frames."""
+    def sample(self, batch_size: int | None = None, include: TensorDictBase | None = None) -> TensorDict:
+        """Draw transitions uniformly, rebuilding stacks and next frames.
+
+        ``include``: stored rows (from :meth:`intact_rows`) that open the batch; the rest is
+        drawn uniformly, and all are assembled at once.
+        """
         bs = self.batch_size if batch_size is None else int(batch_size)
         if len(self) == 0:
             raise RuntimeError("OptionReplayBuffer.sample: no committed transitions yet")
-        meta = self._draw(bs)
-        chains = self._chains(meta)
-        for _ in range(_MAX_REDRAWS):
-            bad = (~self._frames.valid(chains)).nonzero().squeeze(-1)
-            if bad.numel() == 0:
-                break
-            redraw = self._draw(bad.numel())
-            meta[bad] = redraw
-            chains[bad] = self._chains(redraw)
-        else:  # rare (tiny frame ring): draw only among the transitions that are still intact
-            meta, chains = self._sample_intact(bs)
+        head = 0 if include is None else include.shape[0]
+        if head > bs:
+            raise ValueError(f"OptionReplayBuffer.sample: {head} included rows exceed the batch of {bs}")
+        meta = chains = None
+        if bs > head:
+            meta = self._draw(bs - head)
+            chains = self._chains(meta)
+            for _ in range(_MAX_REDRAWS):
+                bad = (~self._frames.valid(chains)).nonzero().squeeze(-1)
+                if bad.numel() == 0:
+                    break
+                redraw = self._draw(bad.numel())
+                meta[bad] = redraw
+                chains[bad] = self._chains(redraw)
+            else:  # rare (tiny frame ring): draw only among the transitions that are still intact
+                meta, chains = self._sample_intact(bs - head)
+        if head:
+            included = include.select(*meta.keys(True, True)) if meta is not None else include
+            meta = included if meta is None else torch.cat([included, meta])
+            chains = self._chains(meta)
         return self._assemble(meta, chains)
 
     def _draw(self, n: int) -> TensorDictBase:
@@ -391,15 +404,24 @@ class OptionReplayBuffer:
         meta.set("index", index)
         return meta
 
-    def rows(self, index: torch.Tensor) -> TensorDict:
-        """The stored transitions at storage rows ``index`` (as :meth:`sample` gives them), less
-        those whose frames have since been overwritten."""
+    def intact_rows(self, index: torch.Tensor) -> TensorDictBase:
+        """The stored rows at storage rows ``index`` (flat stored names, see :meth:`stored_name`,
+        plus ``index``), less those whose frames have since been overwritten."""
         index = torch.as_tensor(index, dtype=torch.int64).reshape(-1)
         meta = self._rb.storage[index]
         meta.set("index", index)
-        chains = self._chains(meta)
-        intact = self._frames.valid(chains)
-        return self._assemble(meta[intact], chains[intact])
+        return meta[self._frames.valid(self._chains(meta))]
+
+    def rows(self, index: torch.Tensor) -> TensorDict:
+        """The stored transitions at storage rows ``index`` (as :meth:`sample` gives them), less
+        those whose frames have since been overwritten."""
+        meta = self.intact_rows(index)
+        return self._assemble(meta, self._chains(meta))
+
+    @staticmethod
+    def stored_name(key: NestedKey) -> str:
+        """The flat name under which an extra key is stored (``("run_end", "l1_state")`` -> ``run_end_l1_state``)."""
+        return _storage_name(key)
 
     def column(self, name: str) -> torch.Tensor:
         """Stored column ``name`` (flat storage name, e.g. ``"run_end_l1_state"``) of the committed rows."""

@@ -18,7 +18,7 @@ The index (storage rows grouped by the option their run achieved) is rebuilt eve
 
 Example:
     >>> success = SuccessReplay(replay, lambda: planner.model, lambda: qnet.num_heads, fraction=0.25)  # doctest: +SKIP
-    >>> batch = success(replay.sample())  # doctest: +SKIP
+    >>> batch = success.sample(32)  # doctest: +SKIP
 """
 from __future__ import annotations
 
@@ -30,11 +30,14 @@ from tensordict import TensorDictBase
 from daqn.planner.model import FactoredModel
 from daqn.planner.planner import head_of
 
+RUN_END_STATE = ("run_end", "l1_state")
+
 __all__ = ["SuccessReplay"]
 
 
 class SuccessReplay:
-    """Replaces ``round(fraction * batch)`` rows of a batch with rows of runs that reached a goal.
+    """A sampler over the replay whose batches open with ``round(fraction * batch)`` rows of runs
+    that reached a goal (fewer when drawn rows were overwritten since the index was built).
 
     Args:
         replay: the :class:`~daqn.agents.replay.OptionReplayBuffer` (stores the relabel keys).
@@ -44,16 +47,18 @@ class SuccessReplay:
         gamma: discount of the recomputed Monte-Carlo return (the replay's).
         rebuild_every: calls between two rebuilds of the index.
         seed: seed of the draws.
+        then: applied (in place) to the uniformly drawn rows of each batch, e.g. the
+            :class:`~daqn.agents.relabel.OptionRelabeler`; the successful rows keep their option.
     """
 
     def __init__(self, replay, model: Callable[[], FactoredModel], num_heads: Callable[[], int],
                  fraction: float = 0.25, gamma: float = 0.99, rebuild_every: int = 1000,
-                 seed: int | None = None):
+                 seed: int | None = None, then: Callable[[TensorDictBase], TensorDictBase] | None = None):
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"SuccessReplay: fraction must be in [0, 1], got {fraction}")
         if rebuild_every < 1:
             raise ValueError(f"SuccessReplay: rebuild_every must be >= 1, got {rebuild_every}")
-        self.replay, self._model, self.num_heads = replay, model, num_heads
+        self.replay, self._model, self.num_heads, self.then = replay, model, num_heads, then
         self.fraction, self.gamma, self.rebuild_every = float(fraction), float(gamma), int(rebuild_every)
         self.generator = torch.Generator()
         if seed is not None:
@@ -87,42 +92,59 @@ class SuccessReplay:
             if option is not None:
                 self._groups.append((option, moved[order[first:first + count]], s, e))
 
-    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
-        if self.fraction == 0.0:
-            return batch
-        if self._calls % self.rebuild_every == 0:
-            self.rebuild()
-        self._calls += 1
+    def __len__(self) -> int:
+        return len(self.replay)
+
+    def _pick(self, k: int) -> tuple[TensorDictBase | None, list[int]]:
+        """Stored rows of ``k`` drawn successful runs (a (start state, goal) pair of a known option
+        uniformly, then a step of one of its runs) and their options' heads, less rows overwritten
+        by a later run since the rebuild."""
         heads = int(self.num_heads())
         groups = [g for g in self._groups if head_of(g[0]) < heads]
-        k = int(round(self.fraction * batch.shape[0]))
         if not groups or k == 0:
-            return batch
-        # a (start state, goal) pair of a known option uniformly, then a step of one of its runs
+            return None, []
         which = torch.randint(len(groups), (k,), generator=self.generator).tolist()
         index = torch.tensor([int(groups[w][1][torch.randint(groups[w][1].numel(), (1,), generator=self.generator)])
                               for w in which])
-        rows = self.replay.rows(index)
+        meta = self.replay.intact_rows(index)
         wanted = {int(i): groups[w] for i, w in zip(index.tolist(), which)}
+        start, end = (meta[self.replay.stored_name(key)].reshape(-1).tolist() for key in ("l1_state", RUN_END_STATE))
         keep, heads_of = [], []
-        for j, (i, s, e) in enumerate(zip(rows["index"].tolist(), rows["l1_state"].tolist(),
-                                          rows["run_end", "l1_state"].tolist())):
+        for j, (i, s, e) in enumerate(zip(meta["index"].tolist(), start, end)):
             option, _, gs, ge = wanted[i]
             if (s, e) == (gs, ge):  # not overwritten by a later run since the rebuild
                 keep.append(j)
                 heads_of.append(head_of(option))
-        if not keep:
-            return batch
-        rows = rows[torch.tensor(keep)]
-        n = len(keep)
-        rows.set("option", torch.tensor(heads_of, dtype=rows["option"].dtype, device=rows.device))
-        last = rows["next", "l1_state"] == rows["run_end", "l1_state"]
-        rows["next", "option_reward"].copy_(last.to(rows["next", "option_reward"].dtype).reshape(n, 1))
-        discount = torch.pow(torch.tensor(self.gamma), rows["run_steps_left"].to(torch.float32))
-        rows["mc_return"].copy_(discount.reshape(n, 1).to(rows["mc_return"].dtype))
-        batch[:n] = rows.select(*batch.keys(True, True)).to(batch.device)
-        self.drawn += n
+        return (meta[torch.tensor(keep, dtype=torch.int64)] if keep else None), heads_of
+
+    def sample(self, batch_size: int) -> TensorDictBase:
+        """A batch whose first rows are steps of successful runs, relabelled to the option their run
+        achieved; the rest is drawn uniformly and passed through ``then`` (e.g. the relabeler).
+        One assembly of frames for the whole batch."""
+        if self.fraction == 0.0:
+            return self._then(self.replay.sample(batch_size))
+        if self._calls % self.rebuild_every == 0:
+            self.rebuild()
+        self._calls += 1
+        rows, heads = self._pick(int(round(self.fraction * batch_size)))
+        batch = self.replay.sample(batch_size, include=rows)
+        n = len(heads)
+        if n < batch_size:
+            self._then(batch[n:])  # a view: the relabeler writes through to the batch
+        if n:
+            option = batch.get("option")
+            option[:n] = torch.tensor(heads, dtype=option.dtype, device=option.device)
+            last = batch.get(("next", "l1_state"))[:n] == batch.get(RUN_END_STATE)[:n]
+            reward = batch.get(("next", "option_reward"))
+            reward[:n] = last.reshape(reward[:n].shape).to(reward.dtype)
+            mc_return = batch.get("mc_return")
+            discount = torch.pow(torch.tensor(self.gamma, dtype=torch.float64), batch.get("run_steps_left")[:n].double())
+            mc_return[:n] = discount.reshape(mc_return[:n].shape).to(mc_return.dtype)
+            self.drawn += n
         return batch
+
+    def _then(self, batch: TensorDictBase) -> TensorDictBase:
+        return batch if self.then is None else self.then(batch)
 
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state()}
