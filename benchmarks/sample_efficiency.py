@@ -97,7 +97,7 @@ def experiments() -> dict[str, Experiment]:
                 f"env.sector_file={ORIGINAL_MAPS / 'full_mr_map_abs.txt'}")
     return {
         "four_rooms": Experiment("four_rooms", ("env=four_rooms",),
-                                 tuple(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), 500_000,
+                                 (*(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), ablation_agents()[0]), 500_000,
                                  "DAQN solved (eval reward 1) within 0.5M frames; DDQN and IM score 0"),
         "toy_mr": Experiment("toy_mr", ("env=toy_mr", "env.lives=1"), TOY_MR_AGENTS, 5_000_000,
                              "DAQN solves single-life Toy MR; DDQN and IM never leave the first room",
@@ -106,6 +106,11 @@ def experiments() -> dict[str, Experiment]:
                                       TOY_MR_AGENTS, 5_000_000,
                                       "solved within 5M frames (original code: 24 rooms, evaluation 1.00 at 3.25M)",
                                       protocol="original"),
+        "four_rooms_original": Experiment("four_rooms_original",
+                                          ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
+                                          (*(a for a in TOY_MR_AGENTS if a[0] in ("daqn", "daqn_paper")),
+                                           ablation_agents()[0]), 200_000,
+                                          "evaluation >= 0.9 within 100k frames on 3/3 seeds"),
         "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,
                                "which components earn their place: rooms and evaluation at 1M and 2M, 2 seeds each",
                                protocol="original"),
