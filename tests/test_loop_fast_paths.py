@@ -10,7 +10,6 @@ from torchrl.data import Binary, Categorical, Unbounded
 from torchrl.envs.utils import check_env_specs
 
 from daqn import fast_paths
-from daqn.abstraction.option_signal import OptionSignalTransform
 from daqn.abstraction.projection import checked_projection
 from daqn.agents.learner import DQNLearner, make_optimizer
 from daqn.agents.loss import DDQNMMCLoss
@@ -134,20 +133,6 @@ def test_info_reader_casts_python_values_and_checks_shapes(fast, monkeypatch):
     assert td["keys_collected"].tolist() == [False, True] and td["room"].item() == 0  # missing -> zero
     with pytest.raises(ValueError, match="keys_collected"):
         reader({"room": 1, "keys_collected": [True, False, True]}, TensorDict())
-
-
-def test_numpy_option_signal_matches_the_torch_path():
-    transform = OptionSignalTransform(step_cap=4, lives_key="lives")
-    g = torch.Generator().manual_seed(0)
-    for _ in range(50):
-        start, goal = torch.randint(0, 2, (3, 2), generator=g), torch.randint(-1, 2, (3, 2), generator=g)
-        nxt = torch.randint(0, 2, (3, 2), generator=g)
-        flags = [torch.rand(3, 1, generator=g) < 0.2 for _ in range(2)]
-        steps = torch.randint(0, 5, (3,), generator=g)
-        lives = (torch.randint(1, 3, (3,), generator=g), torch.randint(1, 3, (3,), generator=g))
-        args = (start, goal, nxt, *flags, steps, None, lives)
-        for a, b in zip(transform._signal_numpy(*args), transform._signal_torch(*args)):
-            assert torch.equal(a, b) and a.dtype == b.dtype and a.shape == (3, 1)
 
 
 def test_env_step_writes_the_contract_keys():

@@ -145,7 +145,8 @@ def test_numpy_and_torch_arrays_give_the_same_signal():
     g = torch.Generator().manual_seed(0)
     start, nxt = torch.randint(0, 2, (64, 3), generator=g), torch.randint(0, 2, (64, 3), generator=g)
     goal = torch.randint(0, 2, (64, 3), generator=g)
-    term, lost, trunc = (torch.rand(64, 1, generator=g) < 0.2 for _ in range(3))
+    term, trunc = (torch.rand(64, 1, generator=g) < 0.2 for _ in range(2))
+    lost = torch.rand(64, generator=g) < 0.2  # [B], as a lives comparison gives
     steps = torch.randint(0, 10, (64,), generator=g)
     torch_out = _signal(torch, start, goal, nxt, (term, lost), trunc, steps, 8)
     numpy_out = _signal(np, start.numpy(), goal.numpy(), nxt.numpy(), (term.numpy(), lost.numpy()),

@@ -21,6 +21,7 @@ from torchrl.data import Unbounded
 from torchrl.envs import EnvBase, ParallelEnv, RenameTransform, SerialEnv, TransformedEnv
 from torchrl.envs.gym_like import default_info_dict_reader
 
+from daqn.abstraction.option_keys import OptionKeysTransform
 from daqn.abstraction.option_signal import OptionSignalTransform
 from daqn.abstraction.transform import AbstractStateTransform
 from daqn.fast_paths import fast_set
@@ -133,7 +134,11 @@ def resolve_projection(abstraction, env=None, default=None):
 
 def wrap_with_abstraction(env: EnvBase, projection, step_cap: int = 500, extra_info_keys=None,
                           lives_key=None, life_lost_key=None) -> TransformedEnv:
-    """Install the projection's info reader on a ``GymEnv`` and append the two transforms.
+    """Install the projection's info reader on a ``GymEnv`` and append the three transforms.
+
+    They are :class:`AbstractStateTransform`, :class:`OptionSignalTransform` and
+    :class:`~daqn.abstraction.option_keys.OptionKeysTransform` (the planner's option keys as
+    declared env state, with the option step count and summed env reward).
 
     Args:
         env: a TorchRL gym env (``GymEnv``/``GymWrapper``) or any env already providing
@@ -155,6 +160,8 @@ def wrap_with_abstraction(env: EnvBase, projection, step_cap: int = 500, extra_i
         out.append_transform(RenameTransform(["pixels"], ["observation"]))
     out.append_transform(AbstractStateTransform(projection))
     out.append_transform(OptionSignalTransform(step_cap=step_cap, lives_key=lives_key, life_lost_key=life_lost_key))
+    # the planner's option keys as declared env state (stock collectors, ParallelEnv workers)
+    out.append_transform(OptionKeysTransform(projection.spec.num_attributes, projection.spec.num_predicates))
     out.projection = projection
     out.abstraction = projection.spec
     return out

@@ -1,7 +1,8 @@
 """L1 planner: factored R-Max model, value iteration, the planner collector, oracle skills.
 
-``PlannerCollector``, ``OracleL0``, ``to_networkx`` and ``draw_graph`` are imported lazily so
-that the planner itself needs only numpy.
+``PlannerCollector``, ``PlannerPolicy`` / ``OptionRecorder`` / ``record_finished_options`` (the
+planner on a stock TorchRL collector), ``OracleL0``, ``to_networkx`` and ``draw_graph`` are
+imported lazily so that the planner itself needs only numpy.
 """
 from daqn.planner.model import FactoredModel, apply_diff, diff_applies, diff_between
 from daqn.planner.planner import EXPLORE, OptionChoice, RMaxPlanner
@@ -9,6 +10,9 @@ from daqn.planner.value_iteration import ValueIteration
 
 _LAZY = {
     "PlannerCollector": "daqn.planner.collector",
+    "PlannerPolicy": "daqn.planner.module",
+    "OptionRecorder": "daqn.planner.module",
+    "record_finished_options": "daqn.planner.module",
     "OracleL0": "daqn.planner.oracle",
     "to_networkx": "daqn.planner.graph",
     "draw_graph": "daqn.planner.graph",
