@@ -140,7 +140,7 @@ def test_numpy_and_torch_arrays_give_the_same_signal():
     """The transform computes on numpy views on CPU and on tensors elsewhere: one rule, both kinds."""
     import numpy as np
 
-    from daqn.abstraction.option_signal import _signal
+    from daqn.abstraction.option_signal import signal_arrays as _signal
 
     g = torch.Generator().manual_seed(0)
     start, nxt = torch.randint(0, 2, (64, 3), generator=g), torch.randint(0, 2, (64, 3), generator=g)

@@ -93,26 +93,36 @@ class MontezumaProjection(Projection):
         self.info_keys = {"ram_stable": Unbounded(shape=(128,), dtype=torch.uint8)}
         self._key_rooms = np.array([r for _, r, _, _ in MR_KEYS])
         self._door_rooms = np.array([r for _, r, _, _ in MR_DOORS])
+        # (room, RAM address, bit) per key / door, for the per-step path on python ints
+        self._keys = tuple((r, OBJECTS + byte, bit) for _, r, byte, bit in MR_KEYS)
+        self._doors = tuple((r, OBJECTS + byte, bit) for _, r, byte, bit in MR_DOORS)
 
     @staticmethod
     def is_stable(ram: np.ndarray) -> bool:
         """False while the agent falls or dies: the abstract state must not change then."""
-        return bool(ram[FALL_TIMER] == 0 and ram[DEATH_TIMER] == 0
-                    and ram[STATE] != DYING_STATE and ram[SPRITE] != DEATH_SPRITE)
+        item = ram.item if isinstance(ram, np.ndarray) else ram.__getitem__  # python ints: cheaper tests
+        return bool(item(FALL_TIMER) == 0 and item(DEATH_TIMER) == 0
+                    and item(STATE) != DYING_STATE and item(SPRITE) != DEATH_SPRITE)
 
     def project(self, info: Mapping[str, np.ndarray]) -> tuple:
         ram = info["ram_stable"] if "ram_stable" in info else info["ram"]
         ram = np.asarray(ram)
         if ram.shape != (128,):
             raise ValueError(f"MontezumaProjection: ram must have shape (128,), got {ram.shape}")
-        room = int(ram[ROOM])
+        r = ram.tolist()  # python ints: ~10x cheaper to index and test than numpy scalars
+        room = int(r[ROOM])
         if not 0 <= room < MR_NUM_ROOMS:
             raise ValueError(f"MontezumaProjection: ram[{ROOM}] room {room} outside 0..{MR_NUM_ROOMS - 1}")
-        keys_held = bin(int(ram[INVENTORY]) & KEY_BITS_MASK).count("1")
-        collected = [int(not (ram[OBJECTS + byte] >> bit) & 1) for _, _, byte, bit in MR_KEYS]
-        unlocked = [int(not (ram[OBJECTS + byte] >> bit) & 1) for _, _, byte, bit in MR_DOORS]
-        abstract = np.array([room, mr_sector(ram[X], ram[Y]), keys_held, *collected, *unlocked], dtype=np.int64)
-        return abstract, self.predicates(abstract)
+        keys_held = bin(int(r[INVENTORY]) & KEY_BITS_MASK).count("1")
+        collected = [int(not (r[a] >> bit) & 1) for _, a, bit in self._keys]
+        unlocked = [int(not (r[a] >> bit) & 1) for _, a, bit in self._doors]
+        abstract = np.array([room, mr_sector(r[X], r[Y]), keys_held, *collected, *unlocked], dtype=np.int64)
+        # predicates(abstract), on the python values
+        has_key = keys_held > 0
+        preds = [kr == room and not c for (kr, _, _), c in zip(self._keys, collected)]
+        preds += [dr == room and not u and has_key for (dr, _, _), u in zip(self._doors, unlocked)]
+        preds += [dr == room and bool(u) for (dr, _, _), u in zip(self._doors, unlocked)]
+        return abstract, np.array(preds, dtype=bool)
 
     def predicates(self, abstract) -> np.ndarray:
         """Predicates from the abstract state alone (so the planner can use hypothetical states)."""

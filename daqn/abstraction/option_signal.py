@@ -18,10 +18,10 @@ from torchrl.envs.transforms import Transform
 
 from daqn.fast_paths import fast_set
 
-__all__ = ["option_signal", "OptionSignalTransform"]
+__all__ = ["option_signal", "signal_arrays", "OptionSignalTransform"]
 
 
-def _signal(xp, start, goal, nxt, ends, truncated, steps, step_cap: int):
+def signal_arrays(xp, start, goal, nxt, ends, truncated, steps, step_cap: int):
     """The option signal, computed once for numpy arrays (``xp=numpy``: a few microseconds on CPU)
     or torch tensors (``xp=torch``: any device). ``ends``: the flags that end the option's episode
     (terminated, life lost); flags may be None (False) or shaped ``[*B]``, ``[*B, 1]`` or
@@ -75,7 +75,7 @@ def option_signal(start, goal, next_abstract, terminated, truncated, option_step
     flags = (torch.as_tensor(x, dtype=torch.bool, device=start.device) for x in (terminated, truncated, life_lost))
     terminated, truncated, life_lost = flags
     steps = torch.as_tensor(option_steps, device=start.device)
-    return _signal(torch, start, goal, nxt, (terminated, life_lost), truncated, steps, int(step_cap))
+    return signal_arrays(torch, start, goal, nxt, (terminated, life_lost), truncated, steps, int(step_cap))
 
 
 class OptionSignalTransform(Transform):
@@ -145,9 +145,9 @@ class OptionSignalTransform(Transform):
         if nxt.device.type == "cpu" and start.device.type == "cpu":
             arrays = [None if v is None else v.numpy() for v in (start, goal, nxt, truncated, steps, *ends)]
             start, goal, nxt, truncated, steps, *ends = arrays
-            out = _signal(np, start, goal, nxt, ends, truncated, steps, self.step_cap)
+            out = signal_arrays(np, start, goal, nxt, ends, truncated, steps, self.step_cap)
         else:
-            out = _signal(torch, start, goal, nxt, ends, truncated, steps, self.step_cap)
+            out = signal_arrays(torch, start, goal, nxt, ends, truncated, steps, self.step_cap)
         for key, value in zip((self.reward_key, self.done_key, self.truncated_key), out):
             fast_set(next_tensordict, key, value)
         return next_tensordict

@@ -90,6 +90,7 @@ class VentureProjection(Projection):
         ram = np.asarray(info["ram_stable"] if "ram_stable" in info else info["ram"])
         if ram.shape != (128,):
             raise ValueError(f"VentureProjection: ram must have shape (128,), got {ram.shape}")
+        ram = ram.tolist()  # python ints: much cheaper to index than numpy scalars
         room = int(ram[ROOM])
         if not 0 <= room < VENTURE_NUM_ROOMS:
             raise ValueError(f"VentureProjection: ram[{ROOM}] room {room} outside 0..{VENTURE_NUM_ROOMS - 1}")

@@ -1,16 +1,19 @@
 """Atari (Montezuma's Revenge, Venture) as TorchRL envs with the DQN preprocessing and RAM abstractions.
 
 The gymnasium level (:class:`AtariPreprocessing`) does what Mnih et al. (2015) do: frame
-skip 4 with the max over the last two raw frames, 84x84 grayscale (resized with PIL, no
-cv2), up to 30 no-op starts, no sticky actions by default. It also puts the true state
+skip 4 with the max over the last two raw frames, 84x84 grayscale (PIL's bilinear resize, no
+cv2: computed bit for bit by :mod:`daqn.envs.frame_resize` where the frame changed), up to 30
+no-op starts, no sticky actions by default. It also puts the true state
 into ``info``: ``ram`` (uint8[128]), ``ram_stable`` (the RAM at the last step where the
 game's projection says the agent is neither falling nor dying: projections read it so
 the abstract state freezes during falls and deaths), ``lives``, ``room`` (the game's own
 room id, for the rooms-visited metric) and ``life_lost`` (bool[1]). With
 ``single_life=True`` the first life loss terminates the episode.
 
-The TorchRL level (:func:`make_atari_env`) wraps that in ``GymWrapper`` (categorical
-actions), stacks 4 frames with ``CatFrames`` and appends the abstraction transforms.
+The TorchRL level (:func:`make_atari_env`) wraps that in :class:`daqn.envs.ale_fast.AtariEnv`
+(categorical actions, the 4-frame stack built in; the same data as ``GymWrapper`` + ``CatFrames``
+at a fraction of the cost) and appends the abstraction transforms in an
+:class:`~daqn.envs.ale_fast.AtariTransformedEnv`, whose step computes them in one pass.
 """
 from __future__ import annotations
 
@@ -18,8 +21,8 @@ from typing import Callable, Optional
 
 import gymnasium as gym
 import numpy as np
-import torch
-from PIL import Image
+
+from daqn.envs.frame_resize import IncrementalBilinearResize
 
 __all__ = ["ATARI_GAMES", "AtariPreprocessing", "make_atari_gym_env", "make_atari_env", "projection_for"]
 
@@ -85,23 +88,42 @@ class AtariPreprocessing(gym.Wrapper):
         self.observation_space = gym.spaces.Box(0, 255, (self.screen_size, self.screen_size), np.uint8)
         self._action_set = env.unwrapped._action_set
         height, width = env.observation_space.shape[:2]
+        # preallocated: the ALE writes the last two raw screens and the RAM straight into these
         self._screens = np.zeros((2, height, width), np.uint8)
+        self._palette = np.zeros((2, height, width), np.uint8)  # the same two frames as palette indices
+        self._pooled = np.zeros((height, width), np.uint8)
+        # PIL's bilinear resize, bit for bit, recomputing only the rows/columns that changed
+        self._resize = IncrementalBilinearResize((height, width), self.screen_size)
         self._lives = 0
-        self._ram_stable = np.zeros(128, np.uint8)
+        self.ram = np.zeros(self.ale.getRAMSize(), np.uint8)  # RAM after the last step (overwritten)
+        self._ram_stable = np.zeros(self.ale.getRAMSize(), np.uint8)
 
     # ------------------------------------------------------------------ frames
     def _frame(self, a: np.ndarray, b: Optional[np.ndarray]) -> np.ndarray:
-        frame = a if b is None else np.maximum(a, b)
-        img = Image.fromarray(frame).resize((self.screen_size, self.screen_size), Image.BILINEAR)
-        return np.array(img, dtype=np.uint8)
+        frame = a if b is None else np.maximum(a, b, out=self._pooled)
+        return self._resize(frame).copy()  # == PIL Image.resize(BILINEAR) of frame
+
+    @property
+    def ram_stable(self) -> np.ndarray:
+        """The stable RAM snapshot (the wrapper's own buffer: copy it to keep it)."""
+        return self._ram_stable
+
+    @property
+    def lives(self) -> int:
+        """Lives after the last reset/step."""
+        return int(self._lives)
+
+    def _read_ram(self) -> None:
+        """Read the RAM into :attr:`ram` and refresh ``ram_stable`` where ``stable_fn`` allows."""
+        self.ale.getRAM(self.ram)
+        if self.stable_fn is None or self.stable_fn(self.ram):
+            self._ram_stable[:] = self.ram
 
     def _info(self, info: dict, life_lost: bool) -> dict:
-        ram = self.ale.getRAM().copy()
-        if self.stable_fn is None or self.stable_fn(ram):
-            self._ram_stable = ram
+        self._read_ram()
         info = dict(info)
-        info.update(ram=ram, ram_stable=self._ram_stable.copy(), lives=np.int64(self._lives),
-                    room=np.int64(ram[self.room_address]), life_lost=np.array([life_lost]))
+        info.update(ram=self.ram.copy(), ram_stable=self._ram_stable.copy(), lives=np.int64(self._lives),
+                    room=np.int64(self.ram[self.room_address]), life_lost=np.array([life_lost]))
         return info
 
     # --------------------------------------------------------------- gym API
@@ -116,30 +138,57 @@ class AtariPreprocessing(gym.Wrapper):
         self._ram_stable = self.ale.getRAM().copy()  # a new episode always starts from its own state
         return self._frame(obs, None), self._info(info, False)
 
-    def step(self, action):
+    def advance(self, action: int) -> tuple:
+        """One agent step without the gym packaging: ``(frame, reward, terminated, truncated, life_lost)``.
+
+        ``frame`` is a fresh uint8 ``[screen_size, screen_size]`` array; afterwards :attr:`ram`
+        and :attr:`ram_stable` hold the new true state (the wrapper's buffers, overwritten by the
+        next step). :meth:`step` and :class:`daqn.envs.ale_fast.AtariEnv` both step through here.
+        """
         # drive the ALE directly: one gym step per raw frame costs more than the emulation
+        ale = self.ale
         ale_action = self._action_set[int(action)]
+        skip = self.frame_skip
+        screens, palette = self._screens, self._palette
         total, got = 0.0, 0
-        for i in range(self.frame_skip):
-            total += float(self.ale.act(ale_action))
-            if i >= self.frame_skip - 2:
-                self.ale.getScreenGrayscale(self._screens[got % 2])
-                got += 1
-            if self.ale.game_over():
+        for i in range(skip):
+            total += ale.act(ale_action)
+            if i == skip - 1 and got == 1:
+                # the last frame: when its palette indices equal the previous frame's (about
+                # half of the steps) so do its gray levels, and the max of the two is that frame
+                ale.getScreen(palette[1])
+                if palette[1].tobytes() == palette[0].tobytes():
+                    got = 1
+                else:
+                    ale.getScreenGrayscale(screens[1])
+                    got = 2
+            elif i >= skip - 2:
+                ale.getScreenGrayscale(screens[0])
+                if i < skip - 1:
+                    ale.getScreen(palette[0])
+                got = 1
+            if ale.game_over():
                 break
         if got == 0:  # ended before the last two frames: use the current screen
-            self.ale.getScreenGrayscale(self._screens[0])
+            ale.getScreenGrayscale(screens[0])
             got = 1
-        frame = self._screens[0] if got == 1 else np.maximum(self._screens[0], self._screens[1])
-        terminated = self.ale.game_over(with_truncation=False)
-        truncated = self.ale.game_truncated()
-        lives = self.ale.lives()
+        frame = self._frame(screens[0], None if got == 1 else screens[1])
+        terminated = ale.game_over(with_truncation=False)
+        truncated = ale.game_truncated()
+        lives = ale.lives()
         life_lost = lives < self._lives
         self._lives = lives
         if self.single_life and life_lost:
             terminated = True
-        info = {"episode_frame_number": self.ale.getEpisodeFrameNumber(), "frame_number": self.ale.getFrameNumber()}
-        return self._frame(frame, None), total, bool(terminated), bool(truncated), self._info(info, life_lost)
+        self._read_ram()
+        return frame, float(total), bool(terminated), bool(truncated), bool(life_lost)
+
+    def step(self, action):
+        frame, total, terminated, truncated, life_lost = self.advance(action)
+        info = {"episode_frame_number": self.ale.getEpisodeFrameNumber(), "frame_number": self.ale.getFrameNumber(),
+                "ram": self.ram.copy(), "ram_stable": self._ram_stable.copy(), "lives": np.int64(self._lives),
+                "room": np.int64(self.ram[self.room_address]), "life_lost": np.array([life_lost])}
+        return frame, total, terminated, truncated, info
 
     # ------------------------------------------------- oracle / search hooks
     def get_state(self):
@@ -190,18 +239,19 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
         abstraction: a :class:`~daqn.abstraction.Projection` to use instead of the game's own.
         (others): see :class:`AtariPreprocessing`; ``seed`` seeds the env (no-op starts included).
 
+    Returns:
+        an :class:`~daqn.envs.ale_fast.AtariTransformedEnv` (a ``TransformedEnv`` of
+        ``AtariEnv`` with ``Compose(AbstractStateTransform, OptionSignalTransform)``).
+
     Example:
         >>> env = make_atari_env("montezuma", seed=0)
         >>> td = env.reset()
         >>> td["observation"].shape, int(td["room"])
         (torch.Size([4, 84, 84]), 1)
     """
-    from torchrl.data import Unbounded
-    from torchrl.envs import CatFrames, Compose, GymWrapper, TransformedEnv, UnsqueezeTransform
-    from torchrl.envs.gym_like import default_info_dict_reader
-
     from daqn.abstraction.option_signal import OptionSignalTransform
     from daqn.abstraction.transform import AbstractStateTransform
+    from daqn.envs.ale_fast import AtariEnv, AtariTransformedEnv
 
     _check_game(game)
     if int(frame_stack) < 1:
@@ -213,23 +263,13 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
     stable_fn = getattr(projection, "is_stable", None)
     gym_env = make_atari_gym_env(game, frame_skip, noop_max, repeat_action_probability, single_life,
                                  max_episode_frames, render_mode, stable_fn)
-    base = GymWrapper(gym_env, categorical_action_encoding=True, device=device)
-    info_spec = {
-        "ram": Unbounded(shape=(128,), dtype=torch.uint8),
-        "ram_stable": Unbounded(shape=(128,), dtype=torch.uint8),
-        "lives": Unbounded(shape=(), dtype=torch.int64),
-        "room": Unbounded(shape=(), dtype=torch.int64),
-        "life_lost": Unbounded(shape=(1,), dtype=torch.bool),
-    }
-    for key, spec in projection.info_keys.items():
-        info_spec.setdefault(key, spec)
-    base.set_info_dict_reader(default_info_dict_reader(list(info_spec), spec=info_spec))
-    env = TransformedEnv(base, Compose(
-        UnsqueezeTransform(dim=-3, in_keys=["observation"]),
-        CatFrames(N=int(frame_stack), dim=-3, in_keys=["observation"]),
-        AbstractStateTransform(projection),
+    # frame stack and true-state keys are built in (daqn.envs.ale_fast: the same data as
+    # GymWrapper + info reader + UnsqueezeTransform + CatFrames, a fraction of the overhead)
+    base = AtariEnv(gym_env, frame_stack=int(frame_stack), info_spec=projection.info_keys, device=device)
+    env = AtariTransformedEnv(
+        base, AbstractStateTransform(projection),
         OptionSignalTransform(step_cap=step_cap, life_lost_key="life_lost" if life_loss_ends_option else None),
-    ))
+    )
     env.abstraction = projection.spec
     env.projection = projection
     env.game = game
