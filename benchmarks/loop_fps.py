@@ -17,7 +17,8 @@ slow phases of a shared machine hit both loops alike. Each round is timed by wal
 this process's CPU time; the ratio of the medians is reported for both (CPU time is the robust
 one on a shared machine: it does not count time other processes hold the core).
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.loop_fps`` (prints JSON).
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.loop_fps [round_frames] [rounds] [--env montezuma]``
+(prints JSON; the default env is Four Rooms).
 """
 from __future__ import annotations
 
@@ -67,10 +68,10 @@ class DAQNLoop:
     name = "daqn"
 
     def __init__(self, seed: int = 0, learning_starts: int = 1_000, capacity: int = 100_000,
-                 frames_per_batch: int = FRAMES_PER_BATCH, **env_kwargs):
+                 frames_per_batch: int = FRAMES_PER_BATCH, env_name: str = ENV_NAME, **env_kwargs):
         from daqn.envs import make_env
 
-        self.env = make_env(ENV_NAME, seed=seed, **env_kwargs)
+        self.env = make_env(env_name, seed=seed, **env_kwargs)
         try:
             self.agent = build_daqn_agent(self.env, seed, learning_starts, capacity)
         except Exception:
@@ -104,23 +105,24 @@ class DQNLoop:
     name = "dqn"
 
     def __init__(self, seed: int = 0, learning_starts: int = 1_000, capacity: int = 100_000,
-                 frames_per_batch: int = FRAMES_PER_BATCH, target_update_every: int = 30_000):
+                 frames_per_batch: int = FRAMES_PER_BATCH, target_update_every: int = 30_000,
+                 env_name: str = ENV_NAME):
         from tensordict.nn import TensorDictSequential
         from torchrl.collectors import Collector
         from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
         from torchrl.modules import EGreedyModule, QValueActor
         from torchrl.objectives import DQNLoss, HardUpdate
 
+        from daqn.agents.common import make_trunk
         from daqn.agents.learner import make_optimizer
-        from daqn.agents.qnet import GridMLP
         from daqn.envs import make_env
 
         torch.manual_seed(seed)
-        self.env = make_env(ENV_NAME, seed=seed)
+        self.env = make_env(env_name, seed=seed)
         obs_shape = tuple(self.env.observation_spec["observation"].shape)
         spec = self.env.action_spec
-        net = torch.nn.Sequential(GridMLP(obs_shape, hidden=(HIDDEN, HIDDEN)),
-                                  torch.nn.Linear(HIDDEN, int(spec.space.n)))
+        trunk = make_trunk(obs_shape, HIDDEN)  # the DAQN agent's trunk: GridMLP, or NatureCNN on frames
+        net = torch.nn.Sequential(trunk, torch.nn.Linear(trunk.feature_dim, int(spec.space.n)))
         self.actor = QValueActor(net, in_keys=["observation"], spec=spec)
         explore = EGreedyModule(spec, eps_init=1.0, eps_end=0.01, annealing_num_steps=100_000)
         self.explore = explore
@@ -178,7 +180,8 @@ def _round(loop, frames: int) -> tuple[float, float, int]:
 
 
 def measure_loop_fps(round_frames: int = 2_000, rounds: int = 4, learning_starts: int = 1_000,
-                     warmup_frames: int | None = None, seed: int = 0) -> dict:
+                     warmup_frames: int | None = None, seed: int = 0, env_name: str = ENV_NAME,
+                     capacity: int = 100_000) -> dict:
     """FPS of both loops in alternating rounds; ``loop_fps_ratio_daqn_over_dqn`` (target >= 0.9).
 
     Args:
@@ -199,7 +202,8 @@ def measure_loop_fps(round_frames: int = 2_000, rounds: int = 4, learning_starts
     warmup = learning_starts + OPTION_SLACK if warmup_frames is None else int(warmup_frames)
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)  # as daqn-train does
-    loops = [DQNLoop(seed, learning_starts), DAQNLoop(seed, learning_starts)]
+    loops = [DQNLoop(seed, learning_starts, capacity, env_name=env_name),
+             DAQNLoop(seed, learning_starts, capacity, env_name=env_name)]
     try:
         for loop in loops:
             loop.run(warmup)
@@ -228,11 +232,18 @@ def measure_loop_fps(round_frames: int = 2_000, rounds: int = 4, learning_starts
         "timed_frames_per_loop": frames["daqn"], "rounds": rounds, "warmup_frames": warmup,
         "learning_starts": learning_starts, "timed_updates": updates, "target": 0.9,
         "ratio_basis": "median per-round frames / process CPU second (wall-clock ratio beside it)",
-        "env": ENV_NAME, "batch_size": BATCH_SIZE, "update_every": UPDATE_EVERY,
+        "env": env_name, "batch_size": BATCH_SIZE, "update_every": UPDATE_EVERY,
         "frames_per_batch": FRAMES_PER_BATCH,
     }
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:3]]
-    print(json.dumps(measure_loop_fps(*args), indent=2))
+    argv = sys.argv[1:]
+    env_name = ENV_NAME
+    if "--env" in argv:  # e.g. --env montezuma (84x84 frames: a 10k replay, the DQN one stores both frames)
+        i = argv.index("--env")
+        env_name = argv[i + 1]
+        del argv[i:i + 2]
+    args = [int(a) for a in argv[:2]]
+    extra = {} if env_name == ENV_NAME else {"capacity": 10_000}
+    print(json.dumps(measure_loop_fps(*args, env_name=env_name, **extra), indent=2))
