@@ -18,7 +18,7 @@ import sys
 
 import torch
 
-from benchmarks.loop_fps import _round
+from benchmarks.loop_fps import DAQNLoop, _round
 from benchmarks.sample_efficiency import ORIGINAL_MAPS, RECIPE_COMPONENTS
 
 __all__ = ["AgentLoop", "measure_recipe_fps"]
@@ -33,8 +33,8 @@ def toy_mr_overrides() -> list[str]:
     return overrides
 
 
-class AgentLoop:
-    """One agent's ``daqn-train`` loop body (collect, store, update), resumable by rounds."""
+class AgentLoop(DAQNLoop):
+    """One agent's ``daqn-train`` loop body (collect, store, update), built from the Hydra config."""
 
     def __init__(self, name: str, overrides: list[str], seed: int = 0):
         from hydra import compose, initialize_config_dir
@@ -52,25 +52,11 @@ class AgentLoop:
         self.collector = self.agent.make_collector(self.env, frames_per_batch=cfg.collector.frames_per_batch,
                                                    total_frames=-1)
         self._batches = iter(self.collector)
+        self.frames = 0
 
     @property
     def learning_starts(self) -> int:
         return int(self.cfg.agent.learner.learning_starts)
-
-    @property
-    def num_updates(self) -> int:
-        return self.agent.learner.num_updates
-
-    def run(self, frames: int) -> int:
-        done = 0
-        while done < frames:
-            batch = next(self._batches)
-            self.agent.observe(batch)
-            done += batch.numel()
-        return done
-
-    def close(self) -> None:
-        self.collector.shutdown()
 
 
 def measure_recipe_fps(round_frames: int = 2_000, rounds: int = 4, recipe_extra: tuple[str, ...] = (),
