@@ -285,3 +285,31 @@ def test_make_value_estimator_refuses_with_the_reason():
             loss.make_value_estimator(value_type)
     with pytest.raises(NotImplementedError, match="no TorchRL value estimator"):
         loss.value_estimator  # noqa: B018 - the property builds the default estimator
+
+
+def test_a_convolutional_network_scores_s_next_in_its_own_no_grad_pass_with_the_same_loss():
+    class ConvTrunk(nn.Module):  # a conv over a 1x2 "frame": the loss sees a Conv module
+        feature_dim = 2
+
+        def __init__(self):
+            super().__init__()
+            self.conv = nn.Conv1d(1, 1, kernel_size=1)
+
+        def forward(self, x):
+            return self.conv(x.unsqueeze(-2)).squeeze(-2)
+
+    torch.manual_seed(0)
+    q = make_q_module(ConvTrunk(), num_actions=2, capacity=4)
+    q.module.ensure_heads(3)
+    loss = DDQNMMCLoss(q, gamma=GAMMA, beta=BETA)
+    assert not loss.joint_next_pass and make_loss()[0].joint_next_pass
+    separate = loss(make_batch())["loss"]
+    separate.backward()
+    grads = [p.grad.clone() for p in loss.value_network_params.values(True, True) if p.grad is not None]
+    loss.value_network_params.apply(lambda p: p.grad.zero_() if p.grad is not None else None)
+    loss.joint_next_pass = True
+    joint = loss(make_batch())["loss"]
+    joint.backward()
+    assert torch.allclose(separate, joint)
+    assert all(torch.allclose(a, p.grad) for a, p in
+               zip(grads, [p for p in loss.value_network_params.values(True, True) if p.grad is not None]))

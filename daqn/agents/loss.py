@@ -164,6 +164,11 @@ class DDQNMMCLoss(LossModule):
         self.loss_function = loss_function
         self.delay_value = delay_value
         self.double_dqn = double_dqn
+        # One online pass over [s, s'] saves a parameter swap and a call per update, but a
+        # convolution's backward then runs over both halves (the s' half has no gradient): twice
+        # the trunk's backward on Atari frames. Convolutional networks take s' in its own no-grad pass.
+        convolutions = (torch.nn.Conv1d, torch.nn.Conv2d, torch.nn.Conv3d)
+        self.joint_next_pass = not any(isinstance(m, convolutions) for m in value_network.modules())
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
         self._in_keys = None
 
@@ -268,12 +273,17 @@ class DDQNMMCLoss(LossModule):
             raise self._missing_keys_error(tensordict)
         next_in.set(keys.option, option)
         batch_size = current.numel()
-        # One online pass over [s, s']: Q(s, .) for the loss and, detached, Q(s', .) for the
-        # Double DQN argmax (saves a parameter swap and a network call per update).
+        # Q(s, .) for the loss and, detached, Q(s', .) for the Double DQN argmax
         both = torch.cat([current.reshape(-1), next_in.reshape(-1)], 0)
-        online_q = self._q_values(both, self.value_network_params)
-        q_values = online_q[:batch_size].reshape(*batch_shape, -1)
-        next_online_q = online_q[batch_size:].detach().reshape(*batch_shape, -1)
+        if self.joint_next_pass:
+            online_q = self._q_values(both, self.value_network_params)
+            q_values = online_q[:batch_size].reshape(*batch_shape, -1)
+            next_online_q = online_q[batch_size:].detach().reshape(*batch_shape, -1)
+        else:
+            q_values = self._q_values(current.reshape(-1), self.value_network_params).reshape(*batch_shape, -1)
+            with torch.no_grad():
+                next_online_q = self._q_values(next_in.reshape(-1).clone(False), self.value_network_params)
+            next_online_q = next_online_q.reshape(*batch_shape, -1)
         num_actions = q_values.shape[-1]
         if action.numel() and (int(action.min()) < 0 or int(action.max()) >= num_actions):
             raise IndexError(
