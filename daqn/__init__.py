@@ -29,3 +29,12 @@ def _register_gridworlds() -> None:
 
 
 _register_gridworlds()
+
+
+def __getattr__(name: str):
+    """``daqn.make_agent``, imported on first use: ``import daqn`` stays light (no Hydra, no TorchRL)."""
+    if name == "make_agent":
+        from daqn.presets import make_agent
+
+        return make_agent
+    raise AttributeError(f"module 'daqn' has no attribute {name!r}")

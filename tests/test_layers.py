@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "daqn"
-LIBRARY = ("abstraction", "planner", "agents", "envs", "config", "errors", "metrics", "fast_paths")
+LIBRARY = ("abstraction", "planner", "agents", "envs", "config", "errors", "metrics", "fast_paths",
+           "presets")
 APP = ("train", "evaluate", "plot", "head_audit", "planner_report", "run_dir", "logging", "checkpoint")
 
 
