@@ -42,13 +42,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from daqn.abstraction.option_keys import NO_OPTION
+from daqn.abstraction.option_keys import NO_OPTION, OPTION_KEYS
 from daqn.planner.planner import EXPLORE, OptionChoice, RMaxPlanner
 
 __all__ = ["PlannerPolicy", "OptionRecorder", "record_finished_options", "choice_from_row"]
 
-_WRITTEN = ("option", "option_id", "option_start", "option_start_predicates", "option_goal", "epsilon",
-            "option_eval", "option_steps", "option_return")
+_WRITTEN = OPTION_KEYS  # every option key the env declares is written when an option starts
 
 
 def _flags(td: TensorDictBase, key, n: int) -> np.ndarray:
