@@ -1,52 +1,66 @@
-"""DAQN on a stock TorchRL ``Collector`` (Four Rooms), instead of the agent's own PlannerCollector.
+"""DAQN in a plain TorchRL training loop (Four Rooms): a stock ``Collector``, the agent's replay
+buffer and loss, your own optimizer and target-network updater.
 
-    python examples/stock_collector.py --frames 20000
+    python examples/stock_collector.py --frames 30000
 
-The pieces (daqn/planner/module.py): ``PlannerPolicy`` starts the planner's options before the
-agent's L0 policy acts, the env's ``OptionKeysTransform`` (installed by ``make_env``) carries the
-running option from step to step, and ``OptionRecorder`` hands the planner the option runs that
-end in each collected batch, in this process. The agent's replay and learner take the stock
-batches as they are (``agent.observe``: the batch has the same keys as PlannerCollector's).
-Difference from ``agent.make_collector``: the planner learns an option's outcome when its batch
-arrives (up to ``frames_per_batch`` steps late), not at the step it ends.
+The pieces: ``agent.policy`` (the planner's ``PlannerPolicy``, which starts options, then the
+multi-head Q-network with its per-option epsilon) runs under ``torchrl.collectors.Collector``;
+the env's ``OptionKeysTransform`` (installed by ``make_env``) carries the running option from step
+to step and caps its length; ``OptionRecorder`` hands the planner, in this process, the option
+runs that ended in each batch; ``agent.replay`` is a ``torchrl.data.TensorDictReplayBuffer`` whose
+``extend`` stores option runs with their Monte-Carlo returns, and ``agent.loss`` is a
+``torchrl.objectives.LossModule`` (Double DQN mixed with Monte-Carlo returns, one head per option).
+Difference from ``daqn-train``: the planner learns an option's outcome when its batch arrives (up
+to ``frames_per_batch`` steps late), not at the step it ends.
 """
 from __future__ import annotations
 
 import argparse
 import warnings
 
-from tensordict.nn import TensorDictSequential
+import torch
 from torchrl.collectors import Collector
+from torchrl.objectives import HardUpdate
 
 import daqn
 from daqn.envs import make_env
-from daqn.planner.module import OptionRecorder, PlannerPolicy
+from daqn.planner.module import OptionRecorder
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=20_000)
+    parser.add_argument("--frames", type=int, default=30_000)
     parser.add_argument("--frames-per-batch", type=int, default=100)
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--eval-frames", type=int, default=2_000)
+    parser.add_argument("--learning-starts", type=int, default=1_000)
+    parser.add_argument("--lr", type=float, default=2.5e-4)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    torch.manual_seed(args.seed)
 
     env = make_env("four_rooms", seed=args.seed, step_cap=500)
     eval_env = make_env("four_rooms", seed=args.seed + 1, step_cap=500)
     agent = daqn.make_agent(env, env_name="four_rooms", seed=args.seed)
-    # the planner first, then the agent's L0 policy (its head allocator and the multi-head DQN)
-    policy = TensorDictSequential(PlannerPolicy(agent.planner), agent.policy)
+    optimizer = torch.optim.Adam(agent.loss.parameters(), lr=args.lr)
+    target = HardUpdate(agent.loss, value_network_update_interval=2_000)  # in gradient steps
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # TorchRL 0.16's InitTracker default, announced
-        collector = Collector(env, policy, frames_per_batch=args.frames_per_batch, total_frames=args.frames)
+        collector = Collector(env, agent.policy, frames_per_batch=args.frames_per_batch, total_frames=args.frames)
     recorder = OptionRecorder(agent.planner)
     frames, next_eval = 0, args.eval_every
     try:
         for batch in collector:
             frames += batch.numel()
-            recorder(batch)        # the L1 learner: option runs that ended in this batch
-            agent.observe(batch)   # the L0: option-tagged replay and DQN updates
+            recorder(batch)             # L1: the option runs that ended in this batch
+            agent.replay.extend(batch)  # L0 replay: finished option runs, with their returns
+            if len(agent.replay) >= args.learning_starts:
+                for _ in range(batch.numel() // 4):  # one update every 4 frames, as the paper
+                    loss = agent.loss(agent.replay.sample(32))["loss"]
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.step()
+                    target.step()
             if frames >= next_eval or frames >= args.frames:
                 reward = agent.evaluate(eval_env, frames=args.eval_frames)
                 stats = agent.stats()

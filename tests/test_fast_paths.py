@@ -126,7 +126,7 @@ def test_replay_draw_matches_rb_sample():
     fast, slow = _both(draws)
     _equal(fast, slow)
     rb = _replay()
-    assert torch.equal(rb.column("option"), rb._rb.storage[: len(rb)].get("option"))
+    assert torch.equal(rb.column("option"), rb.storage[: len(rb)].get("option"))
 
 
 def _policy():

@@ -180,10 +180,10 @@ def test_mc_return_matches_hand_computation_with_truncated_option():
     rb = OptionReplayBuffer(capacity=50, obs_shape=SHAPE, gamma=0.5, batch_size=64, seed=0)
     batch = _hand_batch()
     first = batch[:2].clone()
-    assert rb.extend(first) == 0  # option 1 still running: pending
+    assert rb.extend(first).numel() == 0  # option 1 still running: pending
     assert len(rb) == 0 and rb.num_pending == 2
     first.apply_(lambda x: x.zero_())  # a collector reusing its output buffer must not corrupt pending
-    assert rb.extend(batch[2:]) == 5
+    assert rb.extend(batch[2:]).tolist() == [0, 1, 2, 3, 4]  # the storage rows written
     sample = rb.sample()
     got = {int(a): float(r) for a, r in zip(sample["action"], sample["mc_return"])}
     # option 1 (t=0..2, ends option_done): 1 + .5*(0 + .5*2) = 1.5, 0 + .5*2 = 1, 2
@@ -306,7 +306,7 @@ def test_ring_overwrite_never_returns_stale_frames(frame_capacity):
             env0 = [k for env, k in check_sample(sample, ref, fs) if env == 0]
             assert all(newest - k < 40 for k in env0)
     assert len(rb) == 12
-    assert rb._frames.written > 3 * frame_capacity  # the frame ring wrapped several times
+    assert rb.frames.written > 3 * frame_capacity  # the frame ring wrapped several times
     if frame_capacity == 60:
         assert failures == 0
     else:

@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl.data import TensorDictReplayBuffer
+
 from daqn.agents.replay import OptionReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -34,15 +36,15 @@ def saved(state) -> tuple[dict, int]:
 
 def old_format_state(rb: OptionReplayBuffer) -> dict:
     """The state dict as written before the trimming: every preallocated row and slot."""
-    frames = rb._frames._data
+    frames = rb.frames._data
     return {
-        "transitions": rb._rb.state_dict(),
-        "frames": {"written": rb._frames.written, "pixels": frames["pixels"].clone(),
+        "transitions": TensorDictReplayBuffer.state_dict(rb),  # untrimmed storage
+        "frames": {"written": rb.frames.written, "pixels": frames["pixels"].clone(),
                    "prev_delta": frames["prev_delta"].clone()},
-        "last_serial": list(rb._last_serial),
-        "pending": [[dict(chunk) for chunk in chunks] for chunks in rb._pending],
+        "last_serial": list(rb.codec.last_serial),
+        "pending": [[dict(chunk) for chunk in chunks] for chunks in rb.codec.pending],
         "config": {"capacity": rb.capacity, "obs_shape": rb.obs_shape, "frame_stack": rb.frame_stack,
-                   "num_envs": rb.num_envs, "frame_capacity": rb._frames.capacity,
+                   "num_envs": rb.num_envs, "frame_capacity": rb.frames.capacity,
                    "extra_keys": list(rb.extra_keys)},
     }
 
@@ -62,10 +64,10 @@ def make(seed=4, **kw) -> OptionReplayBuffer:
 
 def assert_same_buffer(a: OptionReplayBuffer, b: OptionReplayBuffer) -> None:
     assert len(a) == len(b) and a.num_pending == b.num_pending
-    assert a._rb.state_dict()["_writer"] == b._rb.state_dict()["_writer"]  # write cursor, count
-    assert torch.equal(a._rb.storage[: len(a)]["obs_serial"], b._rb.storage[: len(b)]["obs_serial"])
-    assert (a._rb.storage[: len(a)] == b._rb.storage[: len(b)]).all()
-    fa, fb = a._frames.state_dict(), b._frames.state_dict()
+    assert a.state_dict()["transitions"]["_writer"] == b.state_dict()["transitions"]["_writer"]  # write cursor, count
+    assert torch.equal(a.storage[: len(a)]["obs_serial"], b.storage[: len(b)]["obs_serial"])
+    assert (a.storage[: len(a)] == b.storage[: len(b)]).all()
+    fa, fb = a.frames.state_dict(), b.frames.state_dict()
     assert fa["written"] == fb["written"]
     assert torch.equal(fa["pixels"], fb["pixels"]) and torch.equal(fa["prev_delta"], fb["prev_delta"])
 
@@ -99,9 +101,9 @@ def test_round_trip_draws_and_continues_like_the_original(case, seed):
     a = make(seed=seed, **kw)
     fill(a, batch, 0, steps)
     if case != "partly filled":
-        assert len(a) == a.capacity and a._frames.written > 2 * a._frames.capacity
+        assert len(a) == a.capacity and a.frames.written > 2 * a.frames.capacity
     else:
-        assert 100 < len(a) < a.capacity and a._frames.written < a._frames.capacity
+        assert 100 < len(a) < a.capacity and a.frames.written < a.frames.capacity
     state, _ = saved(a.state_dict())
     # another seed: the checkpoint's generator state wins (without one, both draw from torch's)
     b = make(seed=None if seed is None else 99, **kw)
@@ -124,7 +126,7 @@ def test_state_grows_with_the_data_not_the_capacity_and_nbytes_counts_it():
     for rb in (small, big):
         rb.extend(batch)
         state, sizes[rb.capacity] = saved(rb.state_dict())
-        assert state["frames"]["pixels"].shape[0] == rb._frames.written < rb._frames.capacity
+        assert state["frames"]["pixels"].shape[0] == rb.frames.written < rb.frames.capacity
         assert state["transition_rows"] == len(rb) < rb.capacity
         assert abs(rb.nbytes() - sizes[rb.capacity]) < 40_000  # the tensors saved, + pickling's share
     assert sizes[40_000] == pytest.approx(sizes[400], abs=2_000)
@@ -133,7 +135,7 @@ def test_state_grows_with_the_data_not_the_capacity_and_nbytes_counts_it():
     assert size < 20_000 and empty.nbytes() == 0
     restored = make(capacity=40_000)
     restored.load_state_dict(state)
-    assert len(restored) == 0 and restored._frames.written == 0
+    assert len(restored) == 0 and restored.frames.written == 0
 
 
 @pytest.mark.parametrize("wrapped", [False, True])
@@ -144,7 +146,7 @@ def test_checkpoints_of_the_untrimmed_format_still_load(wrapped):
     fill(a, batch, 0, steps)
     old, _ = saved(old_format_state(a))
     old["config"]["sampler"] = "uniform"  # named by checkpoints of the sampler switch: ignored
-    assert old["frames"]["pixels"].shape[0] == a._frames.capacity
+    assert old["frames"]["pixels"].shape[0] == a.frames.capacity
     b = make(seed=99, capacity=a.capacity)
     b.load_state_dict(old)
     assert_same_buffer(a, b)

@@ -89,7 +89,7 @@ class DDQNAgent:
         greedy = DevicePolicy(make_policy(q, action_spec(env)), self.device,
                               in_keys=["observation", "option", "epsilon"], out_keys=["action"])
         self.policy = TensorDictSequential(self.schedule, greedy)
-        self.replay = make_replay(env, replay, learner.gamma, self.device, seed)
+        self.replay = make_replay(env, replay, learner, self.device, seed)
         self.learner = make_learner(q, learner, optim)
         self.collector = None
 

@@ -43,12 +43,15 @@ def make_trunk(obs_shape: tuple[int, ...], hidden: int) -> torch.nn.Module:
     return GridMLP(obs_shape, hidden=(hidden, hidden))
 
 
-def make_replay(env: EnvBase, cfg, gamma: float, device, seed: int, **keys) -> OptionReplayBuffer:
+def make_replay(env: EnvBase, cfg, learner_cfg, device, seed: int, **keys) -> OptionReplayBuffer:
+    """The option-tagged replay for ``env``'s observations (its dtype, frame layout and streams),
+    sampling the learner's batch size by default."""
     frame, stack = frame_layout(observation_shape(env))
     num_envs = int(env.batch_size[0]) if len(env.batch_size) else 1
     return OptionReplayBuffer(
-        capacity=cfg.capacity, obs_shape=frame, frame_stack=stack, gamma=gamma, num_envs=num_envs,
-        storage=cfg.storage, scratch_dir=cfg.scratch_dir, device=device, seed=seed, **keys,
+        capacity=cfg.capacity, obs_shape=frame, frame_stack=stack, gamma=learner_cfg.gamma, num_envs=num_envs,
+        storage=cfg.storage, scratch_dir=cfg.scratch_dir, device=device, seed=seed,
+        batch_size=learner_cfg.batch_size, obs_dtype=env.observation_spec["observation"].dtype, **keys,
     )
 
 

@@ -17,11 +17,12 @@ from daqn.agents.common import (
 from daqn.agents.head_init import HEAD_INITS, sibling_option
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
-from daqn.agents.relabel import RELABEL_KEYS, OptionRelabeler, tag_l1_states
+from daqn.agents.relabel import RELABEL_KEYS, L1StateTags, OptionRelabeler
 from daqn.agents.success_replay import SuccessReplay
 from daqn.config import PlannerConfig
 from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
+from daqn.planner.module import PlannerPolicy
 from daqn.planner.planner import EXPLORE_HEAD, RMaxPlanner, head_of, heads_needed
 
 L0_KINDS = ("dqn", "oracle")
@@ -84,7 +85,13 @@ class EvalEpsilon(TensorDictModuleBase):
 
 
 class DAQNAgent:
-    """L1 R-Max planner + L0 multi-head DQN (or oracle skills), driven by ``daqn.train``."""
+    """L1 R-Max planner + L0 multi-head DQN (or oracle skills), driven by ``daqn.train``.
+
+    The TorchRL pieces: ``policy`` (the planner's :class:`PlannerPolicy`, the head allocator and the
+    multi-head Q-network with its per-option epsilon) for a stock ``Collector``; ``l0_policy``, the
+    same without the planner, for :class:`PlannerCollector`, which runs the planner itself;
+    ``replay`` (a ``torchrl.data.TensorDictReplayBuffer``); ``loss`` (a ``LossModule``).
+    """
 
     def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
                  network=None, replay=None, optim=None, learner=None, step_cap: int | None = None,
@@ -111,7 +118,8 @@ class DAQNAgent:
         if l0 == "oracle":
             from daqn.planner.oracle import OracleL0
 
-            self.policy = OracleL0(env, num_actions=int(action_spec(env).space.n), seed=seed)
+            self.l0_policy = OracleL0(env, num_actions=int(action_spec(env).space.n), seed=seed)
+            self.policy = self.l0_policy  # it plans on its own env's simulator: PlannerCollector only
             self.eval_policy_for = lambda eval_env: OracleL0(eval_env, num_actions=int(action_spec(env).space.n),
                                                              seed=seed + 1)
             return
@@ -126,8 +134,10 @@ class DAQNAgent:
             self.relabel = OptionRelabeler(lambda: self.planner.model, lambda: self.qnet.num_heads,
                                            relabel_fraction, learner.gamma, seed=seed)
         self.tags_l1_states = bool(relabel_fraction or success_fraction)
-        self.replay = make_replay(env, replay, learner.gamma, self.device, seed,
+        self.replay = make_replay(env, replay, learner, self.device, seed,
                                   extra_keys=RELABEL_KEYS if self.tags_l1_states else ())
+        if self.tags_l1_states:  # every extend stores the planner indices the relabeler reads
+            self.replay.append_transform(L1StateTags(lambda: self.planner.model))
         self.success = None
         if success_fraction:  # rejects a fraction outside [0, 1]
             # the learner samples through it; it relabels the uniformly drawn rows itself
@@ -135,13 +145,19 @@ class DAQNAgent:
                                          success_fraction, learner.gamma, seed=seed + 1, then=self.relabel)
         self.learner = make_learner(q, learner, optim, batch_transform=self.relabel if self.success is None else None)
         self.heads = HeadAllocator(self.planner, self.qnet, self.learner if network.head_init == "sibling" else None)
-        self.policy = _Sequence(self.heads, greedy)
+        self.l0_policy = _Sequence(self.heads, greedy)
+        self.policy = _Sequence(PlannerPolicy(self.planner), self.l0_policy)
         eval_heads = HeadAllocator(self.planner, self.qnet)
         self.eval_policy_for = lambda eval_env: _Sequence(eval_heads, self._eval_epsilon, greedy)
 
+    @property
+    def loss(self):
+        """The L0 ``torchrl.objectives.LossModule`` (Double DQN + MMC over all heads); None for the oracle."""
+        return None if self.learner is None else self.learner.loss_module
+
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:
-        self.collector = PlannerCollector(env, self.policy, self.planner, frames_per_batch=frames_per_batch,
+        self.collector = PlannerCollector(env, self.l0_policy, self.planner, frames_per_batch=frames_per_batch,
                                           total_frames=total_frames, step_cap=self.step_cap)
         return self.collector
 
@@ -150,8 +166,6 @@ class DAQNAgent:
         self._epsilons.append(float(batch.get("epsilon").float().mean()))
         if self.learner is None:
             return []
-        if self.tags_l1_states:
-            tag_l1_states(batch, self.planner.model)
         self.replay.extend(batch)
         out = self.learner.step(self.replay if self.success is None else self.success, batch.numel())
         return [out["loss"]] if out else []

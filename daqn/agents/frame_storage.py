@@ -31,6 +31,8 @@ class FrameRing:
             ``scratch_dir``, laid out as TorchRL's ``LazyMemmapStorage`` does). The ring owns its
             ``TensorDict``, so reads and writes need no storage internals.
         scratch_dir: folder for memmap files (required for ``"memmap"``).
+        dtype: dtype of the frames (``uint8`` for pixels and grid planes; a float observation
+            is stored as it comes).
 
     Example:
         >>> ring = FrameRing(8, (2, 2))
@@ -45,18 +47,20 @@ class FrameRing:
         frame_shape: Sequence[int],
         storage: str = "memory",
         scratch_dir: str | Path | None = None,
+        dtype: torch.dtype = torch.uint8,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"FrameRing: capacity must be >= 1, got {capacity}")
         self.capacity = int(capacity)
         self.frame_shape = tuple(int(d) for d in frame_shape)
+        self.dtype = dtype
         if storage not in ("memory", "memmap"):
             raise ValueError(f"FrameRing: storage must be 'memory' or 'memmap', got {storage!r}")
         if storage == "memmap" and scratch_dir is None:
             raise ValueError("FrameRing: storage='memmap' needs a scratch_dir")
         # Allocated eagerly (nbytes() is exact before the first write), untouched pages stay
         # virtual as in LazyTensorStorage / LazyMemmapStorage; slot 0 is zeroed as before.
-        row = TensorDict({"pixels": torch.zeros(1, *self.frame_shape, dtype=torch.uint8),
+        row = TensorDict({"pixels": torch.zeros(1, *self.frame_shape, dtype=dtype),
                           "prev_delta": torch.zeros(1, dtype=torch.int32)}, [1])
         if storage == "memory":
             data = torch.empty_like(row.expand(self.capacity))
@@ -67,7 +71,7 @@ class FrameRing:
         self.written = 0  # serial of the next frame to write
 
     def write(self, frames: torch.Tensor, prev_delta: torch.Tensor) -> torch.Tensor:
-        """Append ``frames`` [N, *frame_shape] (uint8); return their serials (int64 [N]).
+        """Append ``frames`` [N, *frame_shape] (of the ring's dtype); return their serials (int64 [N]).
 
         ``prev_delta[i]`` is ``serial_i - serial(previous frame of the same stream)``, or 0 when
         frame i starts an episode (no predecessor).
@@ -78,8 +82,8 @@ class FrameRing:
                 f"FrameRing.write: frames have shape {tuple(frames.shape[1:])}, "
                 f"expected {self.frame_shape}"
             )
-        if frames.dtype != torch.uint8:
-            raise TypeError(f"FrameRing.write: frames must be uint8, got {frames.dtype}")
+        if frames.dtype != self.dtype:
+            raise TypeError(f"FrameRing.write: frames must be {self.dtype}, got {frames.dtype}")
         if n > self.capacity:
             raise ValueError(
                 f"FrameRing.write: {n} frames in one write exceed the ring capacity {self.capacity}"
@@ -124,7 +128,7 @@ class FrameRing:
             raise IndexError("FrameRing.frames: asked for an overwritten or unwritten frame")
         slots = serials.reshape(-1) % self.capacity
         pixels = torch.as_tensor(self._data["pixels"]).view(self.capacity, -1)
-        out = pixels.index_select(0, slots)  # ~10x faster than advanced indexing for uint8 rows
+        out = pixels.index_select(0, slots)  # ~10x faster than advanced indexing for byte rows
         return out.view(*serials.shape, *self.frame_shape)
 
     @property

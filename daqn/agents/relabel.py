@@ -23,11 +23,12 @@ from typing import Callable
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs import Transform
 
 from daqn.planner.model import FactoredModel
 from daqn.planner.planner import head_of
 
-__all__ = ["OptionRelabeler", "tag_l1_states", "RELABEL_KEYS"]
+__all__ = ["L1StateTags", "OptionRelabeler", "tag_l1_states", "RELABEL_KEYS"]
 
 RELABEL_KEYS = ("l1_state", ("next", "l1_state"), ("run_end", "l1_state"), "run_steps_left")
 
@@ -45,6 +46,28 @@ def tag_l1_states(batch: TensorDictBase, model: FactoredModel) -> TensorDictBase
     batch.set("l1_state", _indices(model, batch.get("option_start")))
     batch.set(("next", "l1_state"), _indices(model, batch.get(("next", "abstract"))))
     return batch
+
+
+class L1StateTags(Transform):
+    """Replay transform: ``extend`` tags each batch with :func:`tag_l1_states` before it is stored.
+
+    Appended to the :class:`~daqn.agents.replay.OptionReplayBuffer` (``rb.append_transform``),
+    its inverse runs first on every batch, so any loop that calls ``rb.extend(batch)`` stores the
+    keys the relabeler and the success replay read; its forward leaves samples as they are.
+
+    Args:
+        model: callable returning the planner's current model (a checkpoint replaces it).
+    """
+
+    def __init__(self, model: Callable[[], FactoredModel]):
+        super().__init__(in_keys=[], out_keys=[])
+        self.model = model
+
+    def _inv_call(self, batch: TensorDictBase) -> TensorDictBase:
+        return tag_l1_states(batch, self.model())
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
 
 
 class OptionRelabeler:
