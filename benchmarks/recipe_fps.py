@@ -19,7 +19,7 @@ import sys
 import torch
 
 from benchmarks.loop_fps import DAQNLoop, _round
-from benchmarks.sample_efficiency import ORIGINAL_MAPS, RECIPE_COMPONENTS
+from benchmarks.sample_efficiency import ORIGINAL_MAPS
 
 __all__ = ["AgentLoop", "measure_recipe_fps"]
 
@@ -61,7 +61,7 @@ class AgentLoop(DAQNLoop):
 
 def measure_recipe_fps(round_frames: int = 2_000, rounds: int = 4, recipe_extra: tuple[str, ...] = (),
                        common: tuple[str, ...] = (), seed: int = 0) -> dict:
-    """Frames per CPU second of ``agent=daqn`` with the recipe's components over ``agent=daqn_paper``.
+    """Frames per CPU second of ``agent=daqn`` (the recipe, with its components) over ``agent=daqn_paper``.
 
     Args:
         recipe_extra: overrides of the recipe only (e.g. a component left out).
@@ -72,7 +72,7 @@ def measure_recipe_fps(round_frames: int = 2_000, rounds: int = 4, recipe_extra:
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)  # as daqn-train does
     env = toy_mr_overrides()
-    recipe = ["agent=daqn", *RECIPE_COMPONENTS.values(), *recipe_extra]
+    recipe = ["agent=daqn", *recipe_extra]
     loops = [AgentLoop("daqn_paper", [*env, "agent=daqn_paper", *common], seed),
              AgentLoop("daqn", [*env, *recipe, *common], seed)]
     try:

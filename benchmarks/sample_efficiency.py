@@ -11,7 +11,7 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
   (``../shared/reference/original-daqn-maps/full_mr_map.txt`` + ``full_mr_map_abs.txt`` via
   ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
   code's own log: all 24 rooms and evaluation 1.00 at 3.25M steps, under ``eval=original``).
-* ``ablation``: the recipe's opt-in components on the original map, 2M frames: the full recipe and
+* ``ablation``: the components of ``agent=daqn`` on the original map, 2M frames: the full recipe and
   the recipe minus each component (``--seeds 0,1``).
 
 Toy MR experiments evaluate under ``eval=original`` (the original code's protocol, as its log
@@ -59,24 +59,25 @@ TOY_MR_AGENTS = (
     ("im", ("agent=im",)),
 )
 
-#: the opt-in components the ablation weighs (name -> override), each measured by leaving it out
+#: the components of ``agent=daqn`` the ablation weighs: name -> the override that leaves it out
+#: (the paper's setting). Runs started before they were folded into the preset (2026-12-18) typed
+#: them on; the resolved configs are the same, so those runs resume under these cells.
 RECIPE_COMPONENTS = {
-    "shared_budgets": "agent.planner.explore_scope=local",
-    "success_replay": "agent.success_fraction=0.25",
-    "relabel": "agent.relabel_fraction=0.5",
-    "sibling_heads": "agent.network.head_init=sibling",
-    "weak_retries": "agent.planner.m_weak=300",
+    "shared_budgets": "agent.planner.explore_scope=state",
+    "success_replay": "agent.success_fraction=0.0",
+    "relabel": "agent.relabel_fraction=0.0",
+    "sibling_heads": "agent.network.head_init=fresh",
+    "weak_retries": "agent.planner.m_weak=null",
 }
 
 
 def ablation_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
-    """The full recipe and the recipe minus each of :data:`RECIPE_COMPONENTS`."""
+    """The full recipe (``agent=daqn``) and the recipe minus each of :data:`RECIPE_COMPONENTS`."""
     def agent(label, parts):
         return label, ("agent=daqn", f"agent.name={label}", *parts)
 
-    return (agent("daqn_full", tuple(RECIPE_COMPONENTS.values())),
-            *(agent(f"daqn_no_{name}", tuple(v for k, v in RECIPE_COMPONENTS.items() if k != name))
-              for name in RECIPE_COMPONENTS))
+    return (agent("daqn_full", ()),
+            *(agent(f"daqn_no_{name}", (off,)) for name, off in RECIPE_COMPONENTS.items()))
 
 
 @dataclass
@@ -97,7 +98,7 @@ def experiments() -> dict[str, Experiment]:
                 f"env.sector_file={ORIGINAL_MAPS / 'full_mr_map_abs.txt'}")
     return {
         "four_rooms": Experiment("four_rooms", ("env=four_rooms",),
-                                 (*(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), ablation_agents()[0]), 500_000,
+                                 tuple(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), 500_000,
                                  "DAQN solved (eval reward 1) within 0.5M frames; DDQN and IM score 0"),
         "toy_mr": Experiment("toy_mr", ("env=toy_mr", "env.lives=1"), TOY_MR_AGENTS, 5_000_000,
                              "DAQN solves single-life Toy MR; DDQN and IM never leave the first room",
@@ -108,8 +109,7 @@ def experiments() -> dict[str, Experiment]:
                                       protocol="original"),
         "four_rooms_original": Experiment("four_rooms_original",
                                           ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
-                                          (*(a for a in TOY_MR_AGENTS if a[0] in ("daqn", "daqn_paper")),
-                                           ablation_agents()[0]), 200_000,
+                                          tuple(a for a in TOY_MR_AGENTS if a[0] in ("daqn", "daqn_paper")), 200_000,
                                           "evaluation >= 0.9 within 100k frames on 3/3 seeds"),
         "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,
                                "which components earn their place: rooms and evaluation at 1M and 2M, 2 seeds each",

@@ -49,10 +49,11 @@ def _check_env(env, daqn: bool) -> None:
         raise UsageError(f"make_agent: the env has no 'observation' key (it has {sorted(map(str, keys))}); "
                          f"rename the observation with torchrl.envs.RenameTransform")
     obs = env.observation_spec["observation"]
-    if obs.dtype != torch.uint8:
+    pixels = tuple(obs.shape[-2:]) == (84, 84)
+    if (pixels and obs.dtype != torch.uint8) or not (obs.dtype in (torch.uint8, torch.bool) or obs.dtype.is_floating_point):
         raise UsageError(
-            f"make_agent: the agent needs uint8 observations (0/1 planes for its MLP, or 84x84 frames for "
-            f"its CNN: the replay stores frames as uint8), but 'observation' is {obs.dtype} of shape "
+            f"make_agent: the agent needs uint8 84x84 frames for its CNN (it scales them by 1/255), or "
+            f"uint8 / bool / float vectors and planes for its MLP, but 'observation' is {obs.dtype} of shape "
             f"{tuple(obs.shape)}; convert it in the gymnasium env, e.g. a one-hot uint8 vector for a "
             f"discrete state (examples/train_my_env.py, OneHotCell)")
     from daqn.agents.common import action_spec

@@ -55,7 +55,7 @@ def test_make_agent_refuses_what_the_agent_cannot_take():
         daqn.make_agent(raw)
     int_obs = wrap_with_abstraction(GymWrapper(CellInInfo(gym.make("FrozenLake-v1")), categorical_action_encoding=True),
                                     QuadrantProjection())
-    with pytest.raises(UsageError, match="needs uint8 observations"):
+    with pytest.raises(UsageError, match="or uint8 / bool / float vectors and planes for its MLP, but .observation. is torch.int64"):
         daqn.make_agent(int_obs)
     agent = daqn.make_agent(env, planner={"m": 7}, **{"learner.learning_starts": 10})
     assert agent.planner.config["m"] == 7 and agent.learner.learning_starts == 10

@@ -1,5 +1,9 @@
-# DAQN, the project's recipe: the paper's planner, the L0 constants that made the grid worlds'
-# heads learn (benchmarks/l0_target.py, docs/results.md), and sizes per domain.
+# DAQN, the project's recipe: the paper's planner with shared explore budgets and weak-option
+# retries, an L0 whose heads learn from relabelled and successful runs and start from their
+# sibling's weights, the L0 constants that made the grid worlds' heads learn
+# (benchmarks/l0_target.py), and sizes per domain. The five components are the best recipe
+# measured (docs/results.md: Four Rooms 1.0 at 100k on 3/3 seeds, Toy MR 24 rooms); the
+# ablation there (`python -m benchmarks.sample_efficiency ablation`) weighs each of them.
 # Settings that differ between domains are looked up by env.name, not by a file's name (a user's
 # own env YAML with `name: toy_mr` gets Toy MR's): ${per_env:NAME, {env: value, ...}, otherwise}.
 # `agent=daqn_paper` runs the paper's constants.
@@ -11,9 +15,14 @@ l0: dqn
 planner:
   m: "${per_env:${env.name}, {four_rooms: 20}, 100}"          # tries before an option is known (paper: 100)
   n_explore: "${per_env:${env.name}, {four_rooms: 50}, 100}"  # explore runs per state (paper: 100)
+  explore_scope: local  # states an explore run cannot tell apart share their explore runs
+  m_weak: 300           # an option failing its evaluation runs keeps its R-Max value for 300 tries
 network:
   # not a paper constant but a size: Atari expects "hundreds or thousands" of L0 AMDPs
   head_capacity: "${per_env:${env.name}, {montezuma: 2000, venture: 2000}, 300}"
+  head_init: sibling    # a new option's head starts as the trained head of the same move elsewhere
+relabel_fraction: 0.5   # half of each batch replayed for another option of the same abstract state
+success_fraction: 0.25  # a quarter of each batch from runs that reached a known option's goal
 replay:
   capacity: "${per_env:${env.name}, {four_rooms: 200000}, 1000000}"
 optim:
