@@ -9,7 +9,7 @@ import torch
 
 from benchmarks import run as suite
 from benchmarks.loop_fps import measure_loop_fps
-from benchmarks.sample_efficiency import commands, experiments, main as se_main, summarise_run
+from benchmarks.sample_efficiency import RECIPE_COMPONENTS, commands, experiments, main as se_main, summarise_run
 from benchmarks.scaling import measure_memory, measure_num_envs_fps, rss_bytes
 
 # 600 frames: past the 500-step option cap, so the option replay holds finished options
@@ -95,8 +95,19 @@ def test_sample_efficiency_commands_carry_the_overrides():
     # the ablation: the full recipe, then each component left out once
     ablation = {c[c.index("agent=daqn") + 1]: {a for a in c if a.startswith("agent.") and "name=" not in a}
                 for c in commands(exp["ablation"], "0,1", Path("/tmp/se"))}
-    full = ablation.pop("agent.name=daqn_full")
-    assert len(full) == 5 and len(ablation) == 5 and all(len(full - parts) == 1 for parts in ablation.values())
+    assert ablation.pop("agent.name=daqn_full") == set()  # agent=daqn itself
+    assert len(ablation) == 5 and all(len(parts) == 1 for parts in ablation.values())
+    assert {next(iter(p)) for p in ablation.values()} == set(RECIPE_COMPONENTS.values())
+    # leaving a component out restores the paper's setting: the schema's default (agent=daqn_paper's)
+    import yaml
+    from omegaconf import OmegaConf
+
+    from daqn.config import DAQNAgentConfig
+
+    paper = OmegaConf.structured(DAQNAgentConfig)
+    for override in RECIPE_COMPONENTS.values():
+        key, value = override.split("=")
+        assert OmegaConf.select(paper, key.removeprefix("agent.")) == yaml.safe_load(value), override
     four = commands(exp["four_rooms"], "0", Path("/tmp/se"))
     assert all("total_frames=500000" in c and "env=four_rooms" in c for c in four)
     assert [c for c in four if "agent=ddqn" in c] and [c for c in four if "agent=im" in c]

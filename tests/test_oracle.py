@@ -81,7 +81,9 @@ def test_oracle_epsilon_replaces_plan_steps_by_random_ones():
 
 def test_oracle_agent_is_evaluated_at_the_asked_epsilon():
     """eval.epsilon reaches the oracle too: random steps spoil options a greedy oracle finishes."""
-    _, env, eval_env, agent = build_agent("agent.l0=oracle", "agent.name=daqn_oracle", "agent.planner.m=1")
+    # m = 1 for a quick model; weak-option retries (m_weak 300) would spend these 2,000 frames elsewhere
+    _, env, eval_env, agent = build_agent("agent.l0=oracle", "agent.name=daqn_oracle", "agent.planner.m=1",
+                                          "agent.planner.m_weak=null")
     for _, batch in zip(range(20), agent.make_collector(env, 100, 2000)):
         agent.observe(batch)
     greedy, noisy = {}, {}

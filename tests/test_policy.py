@@ -91,7 +91,7 @@ def test_bad_inputs_raise_clear_errors():
 
 
 def test_evaluation_caps_option_epsilons_but_keeps_explore_runs_random():
-    from daqn.agents.daqn_agent import EvalEpsilon
+    from daqn.agents.skills import EvalEpsilon
     td = TensorDict({"epsilon": torch.tensor([1.0, 1.0, 0.5, 0.005]), "option": torch.tensor([0, 3, 1, 2])}, [4])
     out = EvalEpsilon(0.01)(td)["epsilon"]
     assert out.tolist() == pytest.approx([1.0, 0.01, 0.01, 0.005])

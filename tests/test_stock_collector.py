@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from daqn.abstraction import AbstractionSpec, Attribute, Projection
 from daqn.abstraction.option_keys import NO_OPTION, OPTION_KEYS, OptionKeysTransform
 from daqn.agents.common import action_spec, make_trunk, observation_shape
-from daqn.agents.daqn_agent import HeadAllocator
+from daqn.agents.skills import HeadAllocator
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.envs.factory import make_env

@@ -1,87 +1,27 @@
-"""DAQNAgent: the L1 planner steering the multi-head L0 network, assembled from config.
+"""DAQNAgent: the L1 planner steering the L0 skills, assembled from config.
 
-It owns the pieces the training loop drives: the :class:`~daqn.planner.RMaxPlanner`, the L0
-policy (multi-head Q network, or the oracle for ``agent.l0=oracle``), the option-tagged replay
-and the learner. Evaluation runs the same planner greedily over known options, L0 at epsilon 0.01.
+The agent is the L1 side, the :class:`~daqn.planner.RMaxPlanner` and the evaluation that reads it
+without changing it, over an L0 side (``agent.skills``, daqn/agents/skills.py): the multi-head
+Q-network with its replay and learner, or the oracle for ``agent.l0=oracle``, behind one
+interface. Evaluation runs the same planner greedily over known options, L0 at epsilon 0.01.
 """
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
-from daqn.agents.common import (
-    DevicePolicy, StepHook, action_spec, make_learner, make_replay, make_trunk, mean_eval_return,
-    observation_shape,
-)
-from daqn.agents.head_init import HEAD_INITS, sibling_option
-from daqn.agents.policy import make_policy
-from daqn.agents.qnet import make_q_module
-from daqn.agents.relabel import RELABEL_KEYS, L1StateTags, OptionRelabeler
-from daqn.agents.success_replay import SuccessReplay
+from daqn.agents.common import StepHook, mean_eval_return
+from daqn.agents.head_init import HEAD_INITS
+from daqn.agents.skills import LearnedSkills, OracleSkills, Sequence
 from daqn.config import PlannerConfig
 from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
 from daqn.planner.module import PlannerPolicy
-from daqn.planner.planner import EXPLORE_HEAD, RMaxPlanner, head_of, heads_needed
+from daqn.planner.planner import RMaxPlanner
+
+__all__ = ["DAQNAgent", "joint_group", "L0_KINDS"]
 
 L0_KINDS = ("dqn", "oracle")
-
-
-class HeadAllocator(TensorDictModuleBase):
-    """Gives every option the planner has discovered its own L0 head before the policy acts.
-
-    With ``learner`` given (training), each option discovered from then on starts its head as a
-    copy of its sibling option's head (:func:`~daqn.agents.head_init.sibling_option`) when it
-    has one. Evaluation uses an allocator without: the options it finds are undone afterwards.
-    """
-
-    in_keys = ["option"]
-    out_keys: list = []
-
-    def __init__(self, planner: RMaxPlanner, qnet, learner=None):
-        super().__init__()
-        self.planner, self.qnet, self.learner = planner, qnet, learner
-        self._next_option = None  # first option whose head is still to be set up
-        self.copied: dict[int, int] = {}  # option -> sibling whose head it started from
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        model = self.planner.model
-        needed = heads_needed(model.num_options)
-        if needed > self.qnet.num_heads:
-            self.qnet.ensure_heads(needed)
-        if self.learner is not None:
-            if self._next_option is None:  # a fresh run, or options restored with their heads
-                self._next_option = model.num_options
-            for option in range(self._next_option, model.num_options):
-                sibling = sibling_option(model, option, self.planner.joint)
-                if sibling is not None:
-                    self.learner.copy_head(head_of(sibling), head_of(option))
-                    self.copied[option] = sibling
-            self._next_option = max(self._next_option, model.num_options)
-        return tensordict
-
-
-class EvalEpsilon(TensorDictModuleBase):
-    """Caps the planner's per-option epsilon during evaluation (the paper evaluates at 0.01).
-
-    Explore runs (head 0, where evaluation falls back when a state has no known option) stay
-    random, as in training and under the oracle L0: head 0 is never rewarded, so acting on it
-    greedily would only walk into a wall.
-    """
-
-    in_keys = ["epsilon", "option"]
-    out_keys = ["epsilon"]
-
-    def __init__(self, epsilon: float):
-        super().__init__()
-        self.epsilon = float(epsilon)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        eps = tensordict.get("epsilon")
-        explore = tensordict.get("option").reshape(eps.shape) == EXPLORE_HEAD
-        tensordict.set("epsilon", torch.where(explore, eps, eps.clamp(max=self.epsilon)))
-        return tensordict
 
 
 class DAQNAgent:
@@ -113,47 +53,47 @@ class DAQNAgent:
             joint_attributes=[joint_group(spec, planner.joint_attributes)],
             m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
         )
-        self.replay = self.learner = None
         self._epsilons: list[float] = []
+        # the L0 side: the skills that carry the options out (daqn/agents/skills.py)
         if l0 == "oracle":
-            from daqn.planner.oracle import OracleL0
+            self.skills = OracleSkills(env, seed)
+            self.policy = self.skills.policy  # it plans on its own env's simulator: PlannerCollector only
+        else:
+            self.skills = LearnedSkills(env, self.planner, self.device, seed, network, replay, optim, learner,
+                                        planner.min_epsilon, relabel_fraction, success_fraction)
+            self.policy = Sequence(PlannerPolicy(self.planner), self.skills.policy)
+        self.l0_policy = self.skills.policy
 
-            self.l0_policy = OracleL0(env, num_actions=int(action_spec(env).space.n), seed=seed)
-            self.policy = self.l0_policy  # it plans on its own env's simulator: PlannerCollector only
-            self.eval_policy_for = lambda eval_env: OracleL0(eval_env, num_actions=int(action_spec(env).space.n),
-                                                             seed=seed + 1)
-            return
-        q = make_q_module(make_trunk(observation_shape(env), network.hidden),
-                          int(action_spec(env).space.n), capacity=network.head_capacity).to(self.device)
-        self.qnet = q.module
-        greedy = DevicePolicy(make_policy(q, action_spec(env)), self.device,
-                              in_keys=["observation", "option", "epsilon"], out_keys=["action"])
-        self._eval_epsilon = EvalEpsilon(planner.min_epsilon)
-        self.relabel = None
-        if relabel_fraction:  # the relabeler rejects a fraction outside [0, 1]
-            self.relabel = OptionRelabeler(lambda: self.planner.model, lambda: self.qnet.num_heads,
-                                           relabel_fraction, learner.gamma, seed=seed)
-        self.tags_l1_states = bool(relabel_fraction or success_fraction)
-        self.replay = make_replay(env, replay, learner, self.device, seed,
-                                  extra_keys=RELABEL_KEYS if self.tags_l1_states else ())
-        if self.tags_l1_states:  # every extend stores the planner indices the relabeler reads
-            self.replay.append_transform(L1StateTags(lambda: self.planner.model))
-        self.success = None
-        if success_fraction:  # rejects a fraction outside [0, 1]
-            # the learner samples through it; it relabels the uniformly drawn rows itself
-            self.success = SuccessReplay(self.replay, lambda: self.planner.model, lambda: self.qnet.num_heads,
-                                         success_fraction, learner.gamma, seed=seed + 1, then=self.relabel)
-        self.learner = make_learner(q, learner, optim, batch_transform=self.relabel if self.success is None else None)
-        self.heads = HeadAllocator(self.planner, self.qnet, self.learner if network.head_init == "sibling" else None)
-        self.l0_policy = _Sequence(self.heads, greedy)
-        self.policy = _Sequence(PlannerPolicy(self.planner), self.l0_policy)
-        eval_heads = HeadAllocator(self.planner, self.qnet)
-        self.eval_policy_for = lambda eval_env: _Sequence(eval_heads, self._eval_epsilon, greedy)
+    # the L0 side's pieces, as the loop and the tools reach them
+    @property
+    def replay(self):
+        """The option-tagged ``torchrl.data.TensorDictReplayBuffer``; None for the oracle."""
+        return self.skills.replay
+
+    @property
+    def learner(self):
+        return self.skills.learner
+
+    @property
+    def qnet(self):
+        return self.skills.qnet
+
+    @property
+    def heads(self):
+        return self.skills.heads
+
+    @property
+    def relabel(self):
+        return self.skills.relabel
+
+    @property
+    def success(self):
+        return self.skills.success
 
     @property
     def loss(self):
         """The L0 ``torchrl.objectives.LossModule`` (Double DQN + MMC over all heads); None for the oracle."""
-        return None if self.learner is None else self.learner.loss_module
+        return self.skills.loss
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:
@@ -164,11 +104,7 @@ class DAQNAgent:
     def observe(self, batch: TensorDictBase) -> list[float]:
         """Store the batch and run the L0 updates it is due (none for the oracle)."""
         self._epsilons.append(float(batch.get("epsilon").float().mean()))
-        if self.learner is None:
-            return []
-        self.replay.extend(batch)
-        out = self.learner.step(self.replay if self.success is None else self.success, batch.numel())
-        return [out["loss"]] if out else []
+        return self.skills.observe(batch)
 
     def evaluate(self, env, frames: int, epsilon: float = 0.01, on_step=None, report: dict | None = None) -> float:
         """Mean episode reward over ``frames`` frames: greedy planner, known options, L0 at ``epsilon``
@@ -181,13 +117,10 @@ class DAQNAgent:
         ``"returns"``, the evaluation's ``"option_runs"`` and ``"option_successes"``, and
         ``"option_failures"``: the ten (start state, option) pairs that failed most, by how.
         """
-        policy = self.eval_policy_for(env)
-        if self.learner is not None:
-            self._eval_epsilon.epsilon = epsilon
-        else:
-            policy.epsilon = epsilon
+        self.skills.set_eval_epsilon(epsilon)
+        policy = self.skills.eval_policy_for(env)
         if on_step is not None:
-            policy = _Sequence(StepHook(on_step), policy)
+            policy = Sequence(StepHook(on_step), policy)
         collector = PlannerCollector(env, policy, self.planner,
                                      frames_per_batch=min(frames, 500), total_frames=frames,
                                      step_cap=self.step_cap, evaluate=True)
@@ -229,44 +162,11 @@ class DAQNAgent:
         return draw_graph(self.planner, path, describe=self.spec.describe)
 
     def state_dict(self, replay_max_bytes: int = 0) -> dict:
-        state = {"planner": self.planner.state_dict()}
-        if self.learner is not None:
-            state["learner"] = self.learner.state_dict()
-            if self.replay.nbytes() <= replay_max_bytes:
-                state["replay"] = self.replay.state_dict()
-            if self.relabel is not None:
-                state["relabel_rng"] = self.relabel.rng.bit_generator.state
-            if self.success is not None:
-                state["success_replay"] = self.success.state_dict()
-            state["head_copies"] = dict(self.heads.copied)
-        return state
+        return {"planner": self.planner.state_dict(), **self.skills.state_dict(replay_max_bytes)}
 
     def load_state_dict(self, state: dict) -> None:
         self.planner.load_state_dict(state["planner"])
-        if self.learner is not None:
-            self.learner.load_state_dict(state["learner"])
-            if "replay" in state:
-                self.replay.load_state_dict(state["replay"])
-            if self.relabel is not None and "relabel_rng" in state:
-                self.relabel.rng.bit_generator.state = state["relabel_rng"]
-            if self.success is not None and "success_replay" in state:
-                self.success.load_state_dict(state["success_replay"])
-            self.heads.copied = dict(state.get("head_copies", {}))  # older checkpoints: none kept
-
-
-class _Sequence(TensorDictModuleBase):
-    """Calls modules in order (a TensorDictSequential without key bookkeeping)."""
-
-    def __init__(self, *modules):
-        super().__init__()
-        self.modules_ = torch.nn.ModuleList(modules)
-        self.in_keys = sorted({k for m in modules for k in m.in_keys}, key=str)
-        self.out_keys = sorted({k for m in modules for k in m.out_keys}, key=str)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        for module in self.modules_:
-            tensordict = module(tensordict)
-        return tensordict
+        self.skills.load_state_dict(state)
 
 
 def joint_group(spec, names) -> list[int]:
