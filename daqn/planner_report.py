@@ -71,6 +71,8 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("path", help="a run directory or its checkpoint.pt")
     parser.add_argument("--max-listed", type=int, default=20, help="states / options listed at most")
+    parser.add_argument("--graph", default=None, metavar="PNG",
+                        help="also draw the abstract graph (states coloured by value, edges by success) to PNG")
     args = parser.parse_args(argv)
     from daqn.checkpoint import load_run_or_exit
 
@@ -84,6 +86,12 @@ def main(argv=None) -> dict:
     report = {"checkpoint": str(path), "frames": ckpt.get("frames"),
               **planner_report(planner, spec.attributes if spec else None,
                                spec.describe if spec else None, args.max_listed)}
+    if args.graph:
+        from daqn.planner.graph import draw_graph
+
+        report["graph"] = draw_graph(planner, args.graph, describe=spec.describe if spec else None,
+                                     title=f"L1 graph at {ckpt.get('frames')} frames: {planner.stats()['l1_states']} "
+                                           f"states, {planner.stats()['l1_options']} options")
     print(json.dumps(report))
     return report
 

@@ -234,6 +234,15 @@ def test_graph_export_and_png(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_drawn_labels_keep_what_tells_the_states_apart():
+    from daqn.planner.graph import short_labels
+
+    labels = {0: "room=1 sector=0 keys=0", 1: "room=1 sector=3 keys=0", 2: "room=1 sector=3 keys=1"}
+    assert short_labels(labels) == ({0: "sector=0 keys=0", 1: "sector=3 keys=0", 2: "sector=3 keys=1"}, "room=1")
+    assert short_labels({0: "room=1 sector=0"}) == ({0: "room=1 sector=0"}, "")  # one node: all of it
+    assert short_labels({0: "1,0", 1: "1,2"}) == ({0: "1,0", 1: "1,2"}, "")  # no shared words
+
+
 def test_graph_of_600_states_draws_without_scipy(tmp_path):
     """A 500+ state graph crashed a 1M-frame oracle run on the original Toy MR (spring layout -> scipy)."""
     from daqn.planner.graph import draw_graph, graph_layout, to_networkx

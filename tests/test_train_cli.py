@@ -58,9 +58,11 @@ def test_tensorboard_and_offline_wandb_write_their_files(finished_run, pattern):
 def test_planner_report_reads_the_checkpoint(finished_run):
     """``python -m daqn.planner_report RUN_DIR``: the run's planner, its attributes named."""
     run_dir, _ = finished_run
-    proc = subprocess.run([sys.executable, "-m", "daqn.planner_report", str(run_dir)], cwd=REPO, env=ENV,
-                          capture_output=True, text=True, timeout=300, check=True)
+    graph = run_dir.parent / f"{run_dir.name}_graph.png"
+    proc = subprocess.run([sys.executable, "-m", "daqn.planner_report", str(run_dir), "--graph", str(graph)], cwd=REPO,
+                          env=ENV, capture_output=True, text=True, timeout=300, check=True)
     report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["graph"] == str(graph) and graph.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     ckpt = load(run_dir / "checkpoint.pt")
     assert report["frames"] == ckpt["frames"]
     stats = report["stats"]

@@ -62,6 +62,21 @@ SPRING_LAYOUT_MAX_NODES = 499
 LABELLED_MAX_NODES = 200
 
 
+def short_labels(labels: dict) -> tuple[dict, str]:
+    """Node labels without the ``name=value`` words every node shares, and those shared words.
+
+    Why: a full abstract state of Montezuma's Revenge is 13 words long; on a drawing only what
+    tells the states apart is readable (``sector=3 keys_held=1``), the rest goes in the title.
+    """
+    words = {n: str(label).split() for n, label in labels.items()}
+    if len(words) < 2:
+        return dict(labels), ""
+    common = set.intersection(*(set(w) for w in words.values()))
+    first = next(iter(words.values()))
+    shared = " ".join(w for w in first if w in common)
+    return {n: " ".join(x for x in w if x not in common) or str(labels[n]) for n, w in words.items()}, shared
+
+
 def graph_layout(g: nx.DiGraph) -> dict:
     """Node positions: a spring layout up to :data:`SPRING_LAYOUT_MAX_NODES`, else rings."""
     if g.number_of_nodes() <= SPRING_LAYOUT_MAX_NODES:
@@ -89,13 +104,26 @@ def draw_graph(planner: RMaxPlanner, path_png, describe=None, title: str | None 
         values = [g.nodes[n]["value"] for n in g.nodes]
         labelled = g.number_of_nodes() <= LABELLED_MAX_NODES
         nx.draw_networkx_nodes(g, pos, ax=ax, node_color=values, cmap="viridis", node_size=300 if labelled else 30)
+        shared = ""
         if labelled:
-            nx.draw_networkx_labels(g, pos, ax=ax, labels={n: g.nodes[n]["label"] for n in g.nodes}, font_size=6)
+            labels, shared = short_labels({n: g.nodes[n]["label"] for n in g.nodes})
+            nx.draw_networkx_labels(g, pos, ax=ax, labels=labels, font_size=7)
         rates = [0.0 if math.isnan(d["success_rate"]) else d["success_rate"] for _, _, d in g.edges(data=True)]
         nx.draw_networkx_edges(g, pos, ax=ax, edge_color=rates, edge_cmap=plt.cm.RdYlGn,
                                edge_vmin=0.0, edge_vmax=1.0, arrows=True, width=1.2)
+    else:
+        shared = ""
     stats = planner.stats()
-    ax.set_title(title or f"L1 graph: {stats['l1_states']} states, {stats['l1_options']} options")
+    heading = title or f"L1 graph: {stats['l1_states']} states, {stats['l1_options']} options"
+    if shared:  # wrapped: the words every state shares, under the title
+        lines, line = [], ""
+        for word in shared.split():
+            if len(line) + len(word) > 110:
+                lines.append(line)
+                line = ""
+            line = f"{line} {word}".strip()
+        heading += "\nevery state: " + "\n".join([*lines, line])
+    ax.set_title(heading, fontsize=9)
     ax.axis("off")
     Path(path_png).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(str(path_png), bbox_inches="tight")
