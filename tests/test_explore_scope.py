@@ -86,11 +86,14 @@ def test_chain_solved_with_fewer_explore_runs(seed):
     assert planner.choose(s, predicates(s), evaluate=True).option != EXPLORE
 
 
-def test_bad_scope_and_missing_location_are_rejected():
+def test_bad_scope_is_rejected_and_no_location_makes_every_state_its_own():
     with pytest.raises(ValueError, match="explore_scope"):
         RMaxPlanner(4, 2, explore_scope="room")
-    with pytest.raises(ValueError, match="location group"):
-        RMaxPlanner(4, 2, explore_scope="local")
+    # an abstraction without a location group (a user's quadrants): no objects to leave out
+    planner = RMaxPlanner(2, 1, explore_scope="local")
+    assert planner.shared_explore and planner.vi.explore_location == (0, 1)
+    attrs = np.array([[0, 0], [0, 1], [1, 1]])
+    assert len(set(explore_groups(attrs, np.zeros((3, 1), bool), [(0, 1), (1, 2)], (0, 1)).tolist())) == 3
 
 
 def test_scope_survives_a_checkpoint():

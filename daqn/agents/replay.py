@@ -23,6 +23,7 @@ So a stock collector's batches go in with ``rb.extend(batch)``, and ``add``, ``_
 """
 from __future__ import annotations
 
+from itertools import islice
 from pathlib import Path
 from typing import Sequence
 
@@ -291,7 +292,11 @@ class OptionRunTransform(Transform):
         return self.frames.valid(self.chains(rows))
 
     def forward(self, rows: TensorDictBase) -> TensorDict:
-        frames = self.frames.frames(self.chains(rows))  # [N, frame_stack + 1, *obs_shape]
+        return self.assemble(rows, self.chains(rows))
+
+    def assemble(self, rows: TensorDictBase, chains: torch.Tensor) -> TensorDict:
+        """:meth:`forward` with the rows' frame chains already known (the sampler computed them)."""
+        frames = self.frames.frames(chains)  # [N, frame_stack + 1, *obs_shape]
         if self.frame_stack == 1:
             obs, nxt = frames[:, 0], frames[:, 1]
         else:
@@ -341,15 +346,29 @@ class IntactSampler(RandomSampler):
         super().__init__()
         self.codec = codec
         self.generator = generator
+        #: (index, rows, frame chains) of the last draw: the buffer's direct sample assembles them
+        #: without reading the rows again
+        self.last_draw: tuple | None = None
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         index, info = super().sample(storage, batch_size)
+        rows = storage.get(index)
+        chains = self.codec.chains(rows)
         for _ in range(_MAX_REDRAWS):
-            bad = (~self.codec.intact(storage.get(index))).nonzero().squeeze(-1)
+            bad = (~self.codec.frames.valid(chains)).nonzero().squeeze(-1)
             if bad.numel() == 0:
-                return index, info
-            index[bad] = super().sample(storage, bad.numel())[0]
-        return self._intact_draw(storage, batch_size), info
+                break
+            redraw = super().sample(storage, bad.numel())[0]
+            index[bad] = redraw
+            fresh = storage.get(redraw)
+            rows[bad] = fresh
+            chains[bad] = self.codec.chains(fresh)
+        else:
+            index = self._intact_draw(storage, batch_size)
+            rows = storage.get(index)
+            chains = self.codec.chains(rows)
+        self.last_draw = (index, rows, chains)
+        return index, info
 
     def _intact_draw(self, storage, batch_size: int) -> torch.Tensor:
         """Rare (tiny frame ring): draw among the rows that are still intact."""
@@ -509,15 +528,19 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
         head = 0 if include is None else include.shape[0]
         if head > bs:
             raise ValueError(f"OptionReplayBuffer.sample: {head} included rows exceed the batch of {bs}")
-        rows = None
+        rows = chains = None
         if bs > head:
-            index, _ = self.sampler.sample(self.storage, bs - head)
-            rows = self.storage.get(index)
+            self.sampler.sample(self.storage, bs - head)
+            index, rows, chains = self.sampler.last_draw
             rows.set("index", index)
         if head:
             included = include.select(*rows.keys(True, True)) if rows is not None else include
-            rows = included if rows is None else torch.cat([included, rows])
-        return self.transform(rows)
+            own = self.codec.chains(included)
+            rows, chains = (included, own) if rows is None else (torch.cat([included, rows]), torch.cat([own, chains]))
+        out = self.codec.assemble(rows, chains)
+        for transform in islice(self.transform, 1, None):  # those appended after the codec
+            out = transform(out)
+        return out
 
     def intact_rows(self, index: torch.Tensor) -> TensorDictBase:
         """The stored rows at storage rows ``index`` (flat stored names, see :meth:`stored_name`,

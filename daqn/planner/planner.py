@@ -124,10 +124,9 @@ class RMaxPlanner:
         location = None
         self.shared_explore = explore_scope == "local"
         if explore_scope == "local":
-            if not self.joint or not self.joint[0]:
-                raise ValueError("RMaxPlanner: explore_scope='local' needs a location group in "
-                                 "joint_attributes (agent.planner.joint_attributes, e.g. [room, sector])")
-            location = self.joint[0]
+            # the location is the joint group (room, sector); an abstraction without one (a user's
+            # quadrants) has no objects to leave out: every state is its own location
+            location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
                                  explore_location=location)
