@@ -33,8 +33,8 @@ def main(argv=None):
     parser.add_argument("--frames-per-batch", type=int, default=100)
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--eval-frames", type=int, default=2_000)
-    parser.add_argument("--learning-starts", type=int, default=1_000)
-    parser.add_argument("--lr", type=float, default=2.5e-4)
+    parser.add_argument("--learning-starts", type=int, default=2_000)
+    parser.add_argument("--lr", type=float, default=1e-3)  # the recipe's Adam step on the grid worlds
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
@@ -42,8 +42,8 @@ def main(argv=None):
     env = make_env("four_rooms", seed=args.seed, step_cap=500)
     eval_env = make_env("four_rooms", seed=args.seed + 1, step_cap=500)
     agent = daqn.make_agent(env, env_name="four_rooms", seed=args.seed)
-    optimizer = torch.optim.Adam(agent.loss.parameters(), lr=args.lr)
-    target = HardUpdate(agent.loss, value_network_update_interval=2_000)  # in gradient steps
+    optimizer = torch.optim.Adam(agent.loss.parameters(), lr=args.lr, eps=1e-4)  # the recipe's Adam
+    target = HardUpdate(agent.loss, value_network_update_interval=100)  # gradient steps: every 400 frames
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # TorchRL 0.16's InitTracker default, announced
         collector = Collector(env, agent.policy, frames_per_batch=args.frames_per_batch, total_frames=args.frames)
@@ -59,6 +59,7 @@ def main(argv=None):
                     loss = agent.loss(agent.replay.sample(32))["loss"]
                     optimizer.zero_grad()
                     loss.backward()
+                    torch.nn.utils.clip_grad_norm_(agent.loss.parameters(), 10.0)
                     optimizer.step()
                     target.step()
             if frames >= next_eval or frames >= args.frames:
