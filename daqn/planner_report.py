@@ -89,9 +89,10 @@ def main(argv=None) -> dict:
     if args.graph:
         from daqn.planner.graph import draw_graph
 
+        stats = report["stats"]
         report["graph"] = draw_graph(planner, args.graph, describe=spec.describe if spec else None,
-                                     title=f"L1 graph at {ckpt.get('frames')} frames: {planner.stats()['l1_states']} "
-                                           f"states, {planner.stats()['l1_options']} options")
+                                     title=f"L1 graph at {ckpt.get('frames')} frames: {stats['l1_states']} states, "
+                                           f"{stats['l1_options']} options")
     print(json.dumps(report))
     return report
 

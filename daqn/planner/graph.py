@@ -11,6 +11,7 @@ Example:
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import networkx as nx
@@ -99,30 +100,22 @@ def draw_graph(planner: RMaxPlanner, path_png, describe=None, title: str | None 
 
     g = to_networkx(planner, describe)
     fig, ax = plt.subplots(figsize=(10, 8), dpi=100)
+    shared = ""  # the label words every state shares, shown once under the title
     if g.number_of_nodes():
         pos = graph_layout(g)
         values = [g.nodes[n]["value"] for n in g.nodes]
         labelled = g.number_of_nodes() <= LABELLED_MAX_NODES
         nx.draw_networkx_nodes(g, pos, ax=ax, node_color=values, cmap="viridis", node_size=300 if labelled else 30)
-        shared = ""
         if labelled:
             labels, shared = short_labels({n: g.nodes[n]["label"] for n in g.nodes})
             nx.draw_networkx_labels(g, pos, ax=ax, labels=labels, font_size=7)
         rates = [0.0 if math.isnan(d["success_rate"]) else d["success_rate"] for _, _, d in g.edges(data=True)]
         nx.draw_networkx_edges(g, pos, ax=ax, edge_color=rates, edge_cmap=plt.cm.RdYlGn,
                                edge_vmin=0.0, edge_vmax=1.0, arrows=True, width=1.2)
-    else:
-        shared = ""
     stats = planner.stats()
     heading = title or f"L1 graph: {stats['l1_states']} states, {stats['l1_options']} options"
-    if shared:  # wrapped: the words every state shares, under the title
-        lines, line = [], ""
-        for word in shared.split():
-            if len(line) + len(word) > 110:
-                lines.append(line)
-                line = ""
-            line = f"{line} {word}".strip()
-        heading += "\nevery state: " + "\n".join([*lines, line])
+    if shared:
+        heading += "\n" + "\n".join(textwrap.wrap(f"every state: {shared}", 120))
     ax.set_title(heading, fontsize=9)
     ax.axis("off")
     Path(path_png).parent.mkdir(parents=True, exist_ok=True)
