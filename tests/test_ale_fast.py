@@ -3,9 +3,11 @@
 The reference below is the implementation ``make_atari_env`` had before ``AtariEnv``: the
 gym-level ``AtariPreprocessing`` exactly as it was (PIL resize, ``getRAM()`` copies), wrapped in
 ``GymWrapper`` with ``default_info_dict_reader``, ``UnsqueezeTransform`` and ``CatFrames``, then
-the same abstraction transforms. Both are stepped with the same seed and actions (a scripted
-death, so life loss and a single-life reset happen, then seeded random actions) and every
-transition must agree on every key.
+the same three transforms (abstraction, option signal, option keys) on TorchRL's generic path.
+Both are stepped with the same seed and actions (a scripted death, so life loss and a
+single-life reset happen, then seeded random actions) and every transition must agree on every
+key, the option keys included (also with planner-written option keys: counted steps, summed
+rewards, NO_OPTION stretches and resets).
 """
 from typing import Callable, Optional
 
@@ -15,7 +17,8 @@ import pytest
 import torch
 from PIL import Image
 
-from daqn.envs.ale_fast import AtariEnv
+from daqn.abstraction.option_keys import NO_OPTION, OPTION_KEYS
+from daqn.envs.ale_fast import AtariEnv, AtariTransformedEnv
 from daqn.envs.atari import ATARI_GAMES, make_atari_env, make_atari_gym_env, projection_for
 from daqn.envs.atari_scripts import MR_FALL_TO_DEATH, MR_LADDER_DOWN, VENTURE_ENTER_ROOM1
 
@@ -98,11 +101,13 @@ def reference_gym_env(game, noop_max=30, single_life=False, max_episode_frames=1
 
 
 def reference_env(game, seed=None, frame_stack=4, step_cap=500, life_loss_ends_option=True, **gym_kwargs):
-    """The previous ``make_atari_env``: GymWrapper + info reader + UnsqueezeTransform + CatFrames."""
+    """The previous ``make_atari_env``: GymWrapper + info reader + UnsqueezeTransform + CatFrames, then
+    the three transforms on TorchRL's generic path."""
     from torchrl.data import Unbounded
     from torchrl.envs import CatFrames, Compose, GymWrapper, TransformedEnv, UnsqueezeTransform
     from torchrl.envs.gym_like import default_info_dict_reader
 
+    from daqn.abstraction.option_keys import OptionKeysTransform
     from daqn.abstraction.option_signal import OptionSignalTransform
     from daqn.abstraction.transform import AbstractStateTransform
 
@@ -122,6 +127,7 @@ def reference_env(game, seed=None, frame_stack=4, step_cap=500, life_loss_ends_o
         CatFrames(N=int(frame_stack), dim=-3, in_keys=["observation"]),
         AbstractStateTransform(projection),
         OptionSignalTransform(step_cap=step_cap, life_lost_key="life_lost" if life_loss_ends_option else None),
+        OptionKeysTransform(projection.spec.num_attributes, projection.spec.num_predicates),
     ))
     if seed is not None:
         env.set_seed(int(seed))
@@ -285,7 +291,7 @@ def test_appended_transform_takes_the_generic_path():
         env.append_transform(StepCounter())
     td = new.reset()
     old.reset()  # the same number of resets on both sides
-    assert new._fused_step(td) is None  # the chain is no longer the two fused transforms
+    assert new._fused_step(td) is None  # the chain is no longer the three fused transforms
     for i, (a, b) in enumerate(zip(rollout(new, actions), rollout(old, actions))):
         assert_same(a, b, f"generic step {i}")
 
@@ -296,6 +302,13 @@ def test_batched_envs_step_the_fused_envs():
     env = make_env("montezuma", num_envs=2, seed=0)
     td = env.rollout(5)
     assert td["next", "observation"].shape == (2, 5, 4, 84, 84) and td["next", "abstract"].shape == (2, 5, 13)
+    # the option keys are declared state: the batched env ships the root's to its envs, which count
+    td = env.reset()
+    td["option_id"] = torch.tensor([1, NO_OPTION])
+    for k in range(1, 4):
+        td["action"] = torch.tensor([0, 0])
+        td = env.step_mdp(env.step(td))
+        assert td["option_steps"].tolist() == [k, 0] and td["option_id"].tolist() == [1, NO_OPTION]
     env.close()
 
 
@@ -307,3 +320,208 @@ def test_speed_benchmark_reports_the_ratio_and_stages():
     assert set(out["ms_per_agent_step"]) == stages and set(out["ratio_vs_raw_ale"]) == stages - {"raw_ale"}
     assert out["ratio"] == out["ratio_vs_raw_ale"]["daqn_env"] > 0
     assert out["raw_ale_frames_per_s"] > 0 and out["torchrl_env_frames_per_s"] > 0
+
+
+# ------------------------------------------------------------------ option keys (OptionKeysTransform)
+def ale_of(env):
+    """The raw ALE under a fused env or under the reference env."""
+    base = env.base_env
+    return base.gym_env.ale if isinstance(base, AtariEnv) else base._env.ale
+
+
+def bump_score(env, points=5):
+    """Raise Montezuma's score (BCD, lowest two digits in RAM[21]) by ``points``: the emulator
+    then returns that reward at the next step (a real reward, no mock; keep the score < 100)."""
+    ale = ale_of(env)
+    low = int(ale.getRAM()[21])
+    value = (low >> 4) * 10 + (low & 15) + points
+    assert value < 100
+    ale.setRAM(21, ((value // 10) << 4) | (value % 10))
+
+
+#: the options the driver below starts in turn: explore, planner options, a stretch without one
+OPTION_IDS = (-1, 3, NO_OPTION, 0, 7)
+
+
+def option_rollout(env, actions, bumps=()):
+    """Writes option keys as ``PlannerPolicy`` does where no option runs (``option_id`` NO_OPTION,
+    every 4th step: NO_OPTION stretches in between) or the last one ended, then
+    ``step_and_maybe_reset``; the env counts and carries them. The score rises before the steps
+    in ``bumps`` (rewards inside options). Returns the transitions and the roots after each step."""
+    td = env.reset()
+    out, roots, k = [], [td.clone()], 0
+    for i, a in enumerate(actions):
+        fresh = int(td["option_id"]) == NO_OPTION and i % 4 == 0
+        if fresh or bool(td["option_done"]) or bool(td["option_truncated"]):
+            oid = OPTION_IDS[k % len(OPTION_IDS)]
+            goal = td["abstract"].clone()
+            goal[0] += 1  # a planner option towards a neighbouring abstract state
+            td.update({"option": torch.tensor(k % 3), "option_id": torch.tensor(oid),
+                       "option_start": td["abstract"].clone(), "option_start_predicates": td["predicates"].clone(),
+                       "option_goal": torch.full_like(goal, -1) if oid == -1 else goal,
+                       "epsilon": torch.tensor(0.5 ** k, dtype=torch.float32), "option_eval": torch.tensor(k % 2 == 1),
+                       "option_steps": torch.tensor(0), "option_return": torch.tensor(0.0, dtype=torch.float64)})
+            k += 1
+        if i in bumps:
+            bump_score(env)
+        td["action"] = torch.tensor(a)
+        transition, td = env.step_and_maybe_reset(td)
+        out.append(transition.clone())
+        roots.append(td.clone())
+    return out, roots
+
+
+@pytest.fixture
+def fused_calls(monkeypatch):
+    """Counts the steps that computed the option keys on the fused path."""
+    calls = []
+    inner = AtariTransformedEnv._option_keys_step
+
+    def counting(*args):
+        calls.append(1)
+        return inner(*args)
+
+    monkeypatch.setattr(AtariTransformedEnv, "_option_keys_step", staticmethod(counting))
+    return calls
+
+
+def assert_reset_defaults(root, where):
+    assert int(root["option_id"]) == NO_OPTION and int(root["option"]) == 0, where
+    assert int(root["option_steps"]) == 0 and float(root["option_return"]) == 0.0, where
+    assert float(root["epsilon"]) == 1.0 and not bool(root["option_eval"]), where
+    assert torch.equal(root["option_start"], root["abstract"]), where
+    assert torch.equal(root["option_start_predicates"], root["predicates"]), where
+    assert bool((root["option_goal"] == -1).all()), where
+
+
+def test_option_keys_match_generic_path_count_and_reset(fused_calls):
+    kwargs = {"step_cap": 6, "single_life": True}  # short options; the scripted death: a reset
+    actions = actions_for("montezuma", 150)
+    bumps = {3, 4, 13, 30, 33, 70, 71, 100}
+    env = make_atari_env("montezuma", seed=2, **kwargs)
+    new, new_roots = option_rollout(env, actions, bumps)
+    assert len(fused_calls) == len(actions)  # every step took the fused path
+    old, old_roots = option_rollout(reference_env("montezuma", seed=2, **kwargs), actions, bumps)
+    for i, (a, b) in enumerate(zip(new, old)):
+        assert_same(a, b, f"option step {i}")
+    for i, (a, b) in enumerate(zip(new_roots, old_roots)):
+        assert_same(a, b, f"root {i}")
+    assert_reset_defaults(new_roots[0], "first reset")
+    # OptionKeysTransform's rule, checked on the values themselves
+    for i, t in enumerate(new):
+        nxt, where = t["next"], f"step {i}"
+        if int(t["option_id"]) != NO_OPTION:
+            assert int(nxt["option_steps"]) == int(t["option_steps"]) + 1, where
+            assert float(nxt["option_return"]) == float(t["option_return"]) + float(nxt["reward"]), where
+            assert torch.equal(nxt["option_start"], t["option_start"]), where
+            assert torch.equal(nxt["option_start_predicates"], t["option_start_predicates"]), where
+        else:
+            assert int(nxt["option_steps"]) == 0 and float(nxt["option_return"]) == 0.0, where
+            assert torch.equal(nxt["option_start"], nxt["abstract"]), where
+            assert torch.equal(nxt["option_start_predicates"], nxt["predicates"]), where
+        for key in ("option", "option_id", "option_goal", "epsilon", "option_eval"):
+            assert torch.equal(nxt[key], t[key]), (where, key)
+    # the rollout covered: counting, rewards summed over an option, NO_OPTION steps, truncations
+    assert max(int(t["next", "option_steps"]) for t in new) >= 5
+    assert any(float(t["next", "option_return"]) > float(t["next", "reward"]) > 0 for t in new)
+    assert any(float(t["next", "reward"]) > 0 and int(t["option_id"]) == NO_OPTION for t in new)
+    assert sum(int(t["option_id"]) == NO_OPTION for t in new) >= 10
+    assert any(bool(t["next", "option_truncated"]) for t in new)
+    # an episode end: the reset restores the defaults, whatever option ran
+    ends = [i for i, t in enumerate(new) if bool(t["next", "done"])]
+    assert ends and any(int(new[i]["option_id"]) != NO_OPTION for i in ends)
+    for i in ends:
+        assert_reset_defaults(new_roots[i + 1], f"reset after step {i}")
+    # the fused next root is step_mdp's, key for key
+    for i, t in enumerate(new):
+        if i not in ends:
+            assert_same(new_roots[i + 1], env.step_mdp(t), f"step_mdp after step {i}")
+
+
+@pytest.mark.parametrize("case", ["none", "some", "some_running", "malformed"])
+def test_root_without_option_keys_uses_the_reset_defaults(case, fused_calls):
+    drop = {"none": OPTION_KEYS, "some": ("option_id", "option_start", "option_goal", "epsilon"),
+            "some_running": ("option", "option_start", "option_steps", "option_return", "option_eval"),
+            "malformed": ()}[case]
+    actions = actions_for("montezuma", 20, seed=7)
+    envs = [make_atari_env("montezuma", seed=4), reference_env("montezuma", seed=4)]
+    tds = [env.reset().exclude(*drop) for env in envs]
+    for i, a in enumerate(actions):
+        for j, env in enumerate(envs):
+            tds[j]["action"] = torch.tensor(a)
+            if case == "some_running":  # a running option whose count and start the root lacks
+                tds[j]["option_id"] = torch.tensor(2)
+            if case == "malformed":  # an option key of another shape: the generic path's broadcast
+                tds[j].update({"option_id": torch.tensor(2), "option_steps": torch.tensor([i])})
+            tds[j] = env.step(tds[j])
+        assert_same(tds[0], tds[1], f"{case} step {i}")
+        nxt = tds[0]["next"]
+        if case == "some_running":  # the defaults, then counted: one step, from the new abstract state
+            assert int(nxt["option_steps"]) == 1 and torch.equal(nxt["option_start"], nxt["abstract"])
+        if case in ("none", "some"):
+            assert int(nxt["option_steps"]) == 0 and torch.equal(nxt["option_start"], nxt["abstract"])
+        tds = [env.step_mdp(td).exclude(*drop) for env, td in zip(envs, tds)]
+    assert len(fused_calls) == (0 if case == "malformed" else len(actions))
+
+
+def test_replaced_transform_batched_or_nested_input_take_the_generic_path(fused_calls):
+    from daqn.abstraction.option_keys import OptionKeysTransform
+
+    actions = actions_for("montezuma", 30, seed=8)
+    new, old = make_atari_env("montezuma", seed=5), reference_env("montezuma", seed=5)
+    spec = new.abstraction
+    new.transform.transforms[2] = OptionKeysTransform(spec.num_attributes, spec.num_predicates)
+    td = new.reset()
+    old.reset()  # the same number of resets on both sides
+    assert new._fused_step(td) is None  # not the fused chain any more
+    for i, (a, b) in enumerate(zip(option_rollout(new, actions)[0], option_rollout(old, actions)[0])):
+        assert_same(a, b, f"replaced step {i}")
+    assert not fused_calls
+    env = make_atari_env("montezuma", seed=5)
+    td = env.reset()
+    td["action"] = torch.tensor(0)
+    assert env._fused_step(td.unsqueeze(0)) is None  # batched input
+    td["collector", "traj_ids"] = torch.tensor(3)  # nested input: the fused step, TorchRL's step_mdp
+    transition, root = env.step_and_maybe_reset(td)
+    assert len(fused_calls) == 1
+    assert_same(root, env.step_mdp(transition), "nested root")
+
+
+def test_check_env_specs_with_option_keys():
+    from torchrl.envs.utils import check_env_specs
+
+    env = make_atari_env("montezuma", seed=0)
+    check_env_specs(env)
+    assert set(OPTION_KEYS) <= set(env.state_keys) and set(OPTION_KEYS) <= set(env.observation_keys)
+    assert [type(t).__name__ for t in env.transform] == [
+        "AbstractStateTransform", "OptionSignalTransform", "OptionKeysTransform"]
+
+
+def test_stock_collector_runs_the_planner_policy(fused_calls):
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.collectors import Collector
+
+    from daqn.planner.module import PlannerPolicy
+    from daqn.planner.planner import RMaxPlanner
+
+    env = make_atari_env("montezuma", seed=0, step_cap=8)
+    spec = env.abstraction
+    planner = RMaxPlanner(spec.num_attributes, spec.num_predicates, seed=0)
+    gen = torch.Generator().manual_seed(0)
+    random_l0 = TensorDictModule(lambda obs: torch.randint(0, 18, obs.shape[:-3], generator=gen),
+                                 in_keys=["observation"], out_keys=["action"])
+    policy = TensorDictSequential(PlannerPolicy(planner), random_l0)
+    collector = Collector(env, policy, frames_per_batch=32, total_frames=64, auto_register_policy_transforms=False)
+    try:
+        batch = torch.cat([b.clone() for b in collector])
+    finally:
+        collector.shutdown()
+    assert batch.shape == (64,) and len(fused_calls) == 64  # the collector's steps are fused
+    assert bool((batch["option_id"] != NO_OPTION).all())  # PlannerPolicy started an option at the reset
+    steps, next_steps = batch["option_steps"], batch["next", "option_steps"]
+    assert torch.equal(next_steps, steps + 1) and int(steps.max()) >= 5  # counted up within options
+    ended = (batch["next", "option_done"] | batch["next", "option_truncated"] | batch["next", "done"]).reshape(-1)
+    goes_on = ~ended[:-1]  # within an option the next root goes on from this step's count
+    assert bool(goes_on.any()) and torch.equal(steps[1:][goes_on], next_steps[:-1][goes_on])
+    assert bool((steps[1:][ended[:-1]] == 0).all())  # a new option after each end
+    assert torch.equal(batch["next", "option_return"], batch["option_return"] + batch["next", "reward"].reshape(-1))

@@ -10,22 +10,28 @@ dispatch, ``torch.tensor`` per flag) cost about three times the emulation of the
   numpy array and builds each step's tensordict once, from tensors made with the right dtype
   and shape.
 * :class:`AtariTransformedEnv` is ``TransformedEnv(AtariEnv, Compose(AbstractStateTransform,
-  OptionSignalTransform))`` whose ``step`` computes the two transforms' outputs inline (the
-  projection through :func:`~daqn.abstraction.projection.checked_projection`, the option signal
-  on python scalars) while the transforms are exactly those two; anything else takes
-  TorchRL's generic path, which gives the same values.
+  OptionSignalTransform, OptionKeysTransform))`` whose ``step`` computes the three transforms'
+  outputs inline (the projection through
+  :func:`~daqn.abstraction.projection.checked_projection`, the option signal and the planner's
+  option keys on numpy scalars) while the transforms are exactly those three; anything else
+  takes TorchRL's generic path, which gives the same values.
 
 The data is that of the previous ``GymWrapper(AtariPreprocessing)`` + ``UnsqueezeTransform`` +
 ``CatFrames`` (padding "same" at reset) + transforms stack, key for key and bit for bit:
-``tests/test_ale_fast.py`` steps both side by side.
+``tests/test_ale_fast.py`` steps both side by side (the reference with the three transforms
+on TorchRL's generic path).
 
 Written keys (root and ``next``): ``observation`` uint8 ``[frame_stack, 84, 84]``, ``ram``,
 ``ram_stable`` uint8 ``[128]``, ``lives``, ``room`` int64 ``[]``, ``life_lost`` bool ``[1]``,
 any other ``info_spec`` key filled with its spec's zero; in ``next`` also ``reward`` float32
-``[1]``, ``done``/``terminated``/``truncated`` bool ``[1]``.
+``[1]``, ``done``/``terminated``/``truncated`` bool ``[1]``. The transforms add ``abstract``
+int64 ``[N]``, ``predicates`` bool ``[M]``, the option keys of
+:mod:`daqn.abstraction.option_keys` (root and ``next``) and, in ``next``,
+``option_reward``/``option_done``/``option_truncated``.
 """
 from __future__ import annotations
 
+import math
 from typing import Mapping, Optional
 
 import numpy as np
@@ -34,6 +40,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
+from daqn.abstraction.option_keys import NO_OPTION, OPTION_KEYS
 from daqn.abstraction.option_signal import signal_arrays
 from daqn.abstraction.projection import checked_projection
 
@@ -170,25 +177,32 @@ class AtariEnv(EnvBase):
 
 
 class AtariTransformedEnv(TransformedEnv):
-    """``TransformedEnv(AtariEnv, Compose(AbstractStateTransform, OptionSignalTransform))``, fused.
+    """``TransformedEnv(AtariEnv, Compose(AbstractStateTransform, OptionSignalTransform, OptionKeysTransform))``, fused.
 
-    While the transforms are exactly those two (nothing appended or replaced), the env is on
-    CPU and the input is a plain unbatched ``TensorDict`` on the env's device, holding only
-    tensors, without ``"next"``/``"_step"`` entries and with planner keys of the collector's
-    shapes (``[N]``, ``[N]``, ``[]``), ``step``, ``_step`` and ``step_and_maybe_reset``
-    compute in one pass what the generic path computes:
+    While the transforms are exactly those three (nothing appended, removed or replaced), the
+    env is on CPU and the input is a plain unbatched ``TensorDict`` on the env's device, without
+    ``"next"``/``"_step"`` entries, with planner keys of the collector's shapes (``[N]``,
+    ``[N]``, ``[]``) and option keys, where present, of the declared dtypes and shapes,
+    ``step``, ``_step`` and ``step_and_maybe_reset`` compute in one pass what the generic path
+    computes:
 
     * ``abstract``/``predicates``: :func:`~daqn.abstraction.projection.checked_projection` of
       the projection on the numpy true state, as ``AbstractStateTransform`` does unbatched;
     * ``option_reward``/``option_done``/``option_truncated``: the option signal of
-      ``OptionSignalTransform`` (``_signal_numpy``; its ``step_cap`` and life-loss keys are
-      read from the transform at every step) on python scalars;
+      ``OptionSignalTransform`` (``signal_arrays``; its ``step_cap`` and life-loss keys are
+      read from the transform at every step) from the *root* ``option_start`` /
+      ``option_goal`` / ``option_steps`` (the running option);
+    * the option keys of ``OptionKeysTransform`` in ``next`` (:meth:`_option_keys_step`): the
+      root's carried, ``option_steps`` + 1 and ``option_return`` + reward while ``option_id !=
+      NO_OPTION``, else ``option_start``/``option_start_predicates`` from the new abstract
+      state and 0; keys absent from the root take their reset defaults, as the transform does;
     * ``step`` sets ``"next"`` without ``EnvBase``'s post-processing (the values already have
       the spec's shapes and every done key);
     * ``step_and_maybe_reset`` builds the next root as ``step_mdp`` does (the root's entries
-      but ``"next"``, the done, reset and reward keys; then the observation and done entries
-      of ``"next"``, the same tensors) and resets only when the episode ended (neither
-      transform has a post-step-mdp hook).
+      but ``"next"``, the done, reset and reward keys; then the observation (option keys
+      included), state-reward and done entries of ``"next"``, the same tensors) and resets
+      only when the episode ended, through TorchRL's reset (the transforms' ``_reset``: the
+      option keys' defaults; no transform has a post-step-mdp hook).
 
     Anything else takes TorchRL's generic path, which produces the same values.
     ``tests/test_ale_fast.py`` checks both paths against the previous implementation.
@@ -197,60 +211,97 @@ class AtariTransformedEnv(TransformedEnv):
         base: the :class:`AtariEnv`.
         abstraction: an :class:`~daqn.abstraction.transform.AbstractStateTransform`.
         option: an :class:`~daqn.abstraction.option_signal.OptionSignalTransform`.
+        option_keys: an :class:`~daqn.abstraction.option_keys.OptionKeysTransform`.
     """
 
-    def __init__(self, base: AtariEnv, abstraction, option):
-        compose = Compose(abstraction, option)
+    def __init__(self, base: AtariEnv, abstraction, option, option_keys):
+        compose = Compose(abstraction, option, option_keys)
         super().__init__(base, compose)
         self._fused = None
         keys = (abstraction.abstract_key, abstraction.predicates_key, *abstraction.in_keys, option.abstract_key,
                 option.life_lost_key, option.lives_key, option.reward_key, option.done_key, option.truncated_key,
-                option.start_key, option.goal_key, option.steps_key)
+                option.start_key, option.goal_key, option.steps_key, option_keys.abstract_key,
+                option_keys.predicates_key, option_keys.reward_key)
+        spec = abstraction.spec
         if not (all(k is None or isinstance(k, str) for k in keys) and option.abstract_key == abstraction.abstract_key
+                and option_keys.abstract_key == abstraction.abstract_key
+                and option_keys.predicates_key == abstraction.predicates_key and option_keys.reward_key == "reward"
+                and (option_keys.num_attributes, option_keys.num_predicates) == (spec.num_attributes,
+                                                                                 spec.num_predicates)
                 and isinstance(base, AtariEnv) and base.on_cpu):
             return
         # (stored in a tuple: an nn.Module attribute is looked up through Module.__getattr__)
         self._modules_fused = (compose, abstraction, option)
+        self._chain = (abstraction, option, option_keys)
         self._projection = abstraction.projection
         self._step_values, self._to_tensordict = base.step_values, base.to_tensordict
         self._in_keys = tuple(abstraction.in_keys)
-        self._num_attributes = abstraction.spec.num_attributes
+        self._num_attributes = n = spec.num_attributes
+        self._num_predicates = m = spec.num_predicates
         self._device = base.device
+        # the option keys' (dtype, shape); a root entry of another dtype or shape takes the generic
+        # path where it enters a computation (whose broadcast / promotion follows the input); the
+        # carried keys (None) are passed on as they are, on both paths
+        self._option_key_specs = tuple(
+            (key, dtype, torch.Size(shape)) for key, dtype, shape in (
+                ("option", torch.int64, ()), ("option_id", torch.int64, ()), ("option_start", torch.int64, (n,)),
+                ("option_start_predicates", torch.bool, (m,)), ("option_goal", torch.int64, (n,)),
+                ("epsilon", torch.float32, ()), ("option_eval", torch.bool, ()), ("option_steps", torch.int64, ()),
+                ("option_return", torch.float64, ())))
+        obs_spec = self.observation_spec
+        if tuple(key for key, _, _ in self._option_key_specs) != OPTION_KEYS or any(  # the transform changed
+                key not in obs_spec.keys() or (obs_spec[key].dtype, obs_spec[key].shape) != (dtype, shape)
+                for key, dtype, shape in self._option_key_specs):
+            return
+        carried = ("option", "option_goal", "epsilon", "option_eval")
+        self._root_checks = tuple((key, None, None) if key in carried else (key, dtype, shape)
+                                  for key, dtype, shape in self._option_key_specs)
         # step_mdp's key sets (keep_other=True, exclude_reward=True, exclude_done=False,
         # exclude_action=False), computed once: the fused path only runs with these transforms
         done_keys, reward_keys = list(self.done_keys), list(self.reward_keys)
         obs_keys, state_keys = list(self.observation_keys), list(self.state_keys)
         flat = all(isinstance(k, str) for k in (*done_keys, *reward_keys, *obs_keys, *state_keys, *self.reset_keys))
         self._root_drop = frozenset(["next", *done_keys, *self.reset_keys, *(set(reward_keys) - set(state_keys))])
-        self._from_next = tuple(dict.fromkeys([*obs_keys, *done_keys]))
+        self._from_next = tuple(dict.fromkeys([*obs_keys, *(k for k in reward_keys if k in state_keys), *done_keys]))
         self._fused_root = flat
         self._fused = True
 
     # ------------------------------------------------------------------ fused path
     def _fused_step(self, tensordict: TensorDictBase):
-        """``(next values, ended)`` of one fused step, or None where the generic path applies."""
+        """``(next values, ended, root entries)`` of one fused step, or None where the generic path applies."""
         if self._fused is None or type(tensordict) is not TensorDict or tensordict.batch_size:
             return None
         compose, abstraction, option = self._modules_fused
-        if tensordict.device != self._device or self.transform is not compose or len(compose) != 2:
+        if (tensordict.device != self._device or self.transform is not compose
+                or tuple(compose.transforms) != self._chain):  # a transform appended, removed or replaced
             return None
-        keys = tensordict.keys()
-        if "next" in keys or "_step" in keys:
+        items = dict(tensordict.items())  # one pass: a TensorDict.get per key costs more
+        if "next" in items or "_step" in items:
             return None
+        root_options = []
+        for key, dtype, shape in self._root_checks:
+            value = items.get(key)
+            if value is not None and (type(value) is not torch.Tensor or (dtype is not None and (
+                    value.dtype is not dtype or value.shape != shape))):
+                return None
+            root_options.append(value)
         n = self._num_attributes
         goal = steps = None
-        if option.start_key in keys:
-            start = tensordict.get(option.start_key)
-            goal, steps = tensordict.get(option.goal_key, None), tensordict.get(option.steps_key, None)
-            if start.shape != (n,) or (goal is not None and goal.shape != (n,)) or (
-                    steps is not None and steps.numel() != 1):
+        start = items.get(option.start_key)
+        if start is not None:
+            goal, steps = items.get(option.goal_key), items.get(option.steps_key)
+            if type(start) is not torch.Tensor or start.shape != (n,) or (goal is not None and (
+                    type(goal) is not torch.Tensor or goal.shape != (n,))) or (
+                    steps is not None and (type(steps) is not torch.Tensor or steps.numel() != 1)):
                 return None
         else:  # no planner: explore option started at the current abstract state
-            start = tensordict.get(option.abstract_key, None)
-            if start is not None and start.shape != (n,):
+            start = items.get(option.abstract_key)
+            if start is not None and (type(start) is not torch.Tensor or start.shape != (n,)):
                 return None
-        action = int(tensordict.get("action"))
-        values, terminated, truncated, life_lost = self._step_values(action)
+        action = items.get("action")
+        if action is None:
+            return None
+        values, terminated, truncated, life_lost = self._step_values(int(action))
         # AbstractStateTransform on one state: the projection reads the numpy true state
         abstract, preds = checked_projection(self._projection, {k: values[k].numpy() for k in self._in_keys})
         values[abstraction.abstract_key] = torch.from_numpy(abstract)
@@ -262,7 +313,7 @@ class AtariTransformedEnv(TransformedEnv):
             if lost is not None:
                 ends.append(np.asarray(lost))
         if option.lives_key is not None:
-            before, after = tensordict.get(option.lives_key, None), values.get(option.lives_key)
+            before, after = items.get(option.lives_key), values.get(option.lives_key)
             if before is not None and after is not None:
                 ends.append(after.numpy() < before.numpy())
         reward, done, option_truncated = signal_arrays(
@@ -271,13 +322,62 @@ class AtariTransformedEnv(TransformedEnv):
         values[option.reward_key] = reward
         values[option.done_key] = done
         values[option.truncated_key] = option_truncated
-        return values, terminated or truncated
+        # OptionKeysTransform: reads the root's option keys, after the signal used them
+        self._option_keys_step(root_options, values, values[abstraction.abstract_key],
+                               values[abstraction.predicates_key])
+        return values, terminated or truncated, items
 
-    def _next_root(self, tensordict: TensorDictBase, values: dict) -> TensorDictBase:
-        """``step_mdp(tensordict)``, where the root holds plain tensors only."""
+    @staticmethod
+    def _option_keys_step(root: list, values: dict, abstract: torch.Tensor, preds: torch.Tensor) -> None:
+        """``OptionKeysTransform._step`` on one CPU transition, into ``values`` (the ``next`` entries).
+
+        ``root``: the root's option keys in ``OPTION_KEYS`` order, None where absent (then the
+        reset default: ``option`` 0, ``option_id`` NO_OPTION, ``option_start`` /
+        ``option_start_predicates`` the new abstract state, ``option_goal`` -1, ``epsilon`` 1,
+        ``option_eval`` False, ``option_steps`` / ``option_return`` 0); ``abstract`` / ``preds``:
+        the new abstract state's tensors. The sums are those of the transform (int64; float64
+        of the float32 reward, on python scalars: the same bits). As the transform carries the
+        root's tensors of the other keys, this carries the root's ``option_start`` /
+        ``option_start_predicates`` while an option runs, the new ``abstract`` / ``predicates``
+        otherwise, and the root's zero count / return in a stretch without option (their values
+        are the transform's; the tensors are shared, so write option keys out of place, as
+        ``PlannerPolicy`` does).
+        """
+        option, option_id, start, start_preds, goal, epsilon, evaluation, steps, ret = root
+        if option_id is not None and option_id.item() != NO_OPTION:  # an option runs: count it
+            new_steps = torch.from_numpy(np.array(1 if steps is None else steps.item() + 1, np.int64))
+            total = (0.0 if ret is None else ret.item()) + values["reward"].item()
+            new_ret = torch.from_numpy(np.array(total, np.float64))
+            if start is None:
+                start = abstract
+            if start_preds is None:
+                start_preds = preds
+        else:  # no option: a fresh explore option from the new abstract state
+            if steps is None or steps.item() != 0:
+                steps = torch.from_numpy(np.zeros((), np.int64))
+            if ret is None or ret.item() != 0.0 or math.copysign(1.0, ret.item()) < 0:  # +0.0, as np.where
+                ret = torch.from_numpy(np.zeros((), np.float64))
+            new_steps, new_ret, start, start_preds = steps, ret, abstract, preds
+            if option_id is None:
+                option_id = torch.from_numpy(np.array(NO_OPTION, np.int64))
+        values["option"] = torch.from_numpy(np.zeros((), np.int64)) if option is None else option
+        values["option_id"] = option_id
+        values["option_start"] = start
+        values["option_start_predicates"] = start_preds
+        if goal is None:
+            goal = torch.from_numpy(np.full(tuple(abstract.shape), -1, np.int64))
+        values["option_goal"] = goal
+        values["epsilon"] = torch.from_numpy(np.ones((), np.float32)) if epsilon is None else epsilon
+        values["option_eval"] = torch.from_numpy(np.zeros((), np.bool_)) if evaluation is None else evaluation
+        values["option_steps"] = new_steps
+        values["option_return"] = new_ret
+
+    def _next_root(self, tensordict: TensorDictBase, items: dict, values: dict) -> TensorDictBase:
+        """``step_mdp(tensordict)``, where the root (``items``, its entries before the step) holds
+        plain tensors only."""
         drop = self._root_drop
         root = {}
-        for key, value in tensordict.items():
+        for key, value in items.items():
             if key in drop:
                 continue
             if type(value) is not torch.Tensor:  # nested / non-tensor data: TorchRL's own step_mdp
@@ -305,11 +405,12 @@ class AtariTransformedEnv(TransformedEnv):
         out = self._fused_step(tensordict)
         if out is None:
             return super().step_and_maybe_reset(tensordict)
-        values, ended = out
+        values, ended, items = out
         tensordict.set("next", self._to_tensordict(values))
         if self._fused_root:
-            root = self._next_root(tensordict, values)
+            root = self._next_root(tensordict, items, values)
         else:
             root = self.step_mdp(tensordict)
-        # maybe_reset resets where "done" is set: only an ended episode can have it
+        # maybe_reset resets where "done" is set: only an ended episode can have it; the reset
+        # is TorchRL's (OptionKeysTransform._reset writes the option keys' defaults)
         return tensordict, (self.maybe_reset(root) if ended else root)

@@ -12,7 +12,9 @@ room id, for the rooms-visited metric) and ``life_lost`` (bool[1]). With
 
 The TorchRL level (:func:`make_atari_env`) wraps that in :class:`daqn.envs.ale_fast.AtariEnv`
 (categorical actions, the 4-frame stack built in; the same data as ``GymWrapper`` + ``CatFrames``
-at a fraction of the cost) and appends the abstraction transforms in an
+at a fraction of the cost) and appends three transforms, ``AbstractStateTransform``,
+``OptionSignalTransform`` and ``OptionKeysTransform`` (the planner's option keys, as
+``make_env`` installs them for the grid worlds), in an
 :class:`~daqn.envs.ale_fast.AtariTransformedEnv`, whose step computes them in one pass.
 """
 from __future__ import annotations
@@ -225,11 +227,15 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
                    frame_stack: int = 4, single_life: bool = False, step_cap: int = 500, seed=None,
                    device="cpu", max_episode_frames: int = 108_000, abstraction=None, render_mode=None,
                    life_loss_ends_option: bool = True):
-    """TorchRL env of an Atari game with 4-frame stack, RAM abstraction and option signal.
+    """TorchRL env of an Atari game with 4-frame stack, RAM abstraction, option signal and option keys.
 
     Writes ``observation`` uint8 ``[frame_stack, 84, 84]``, the true-state keys ``ram``,
-    ``ram_stable``, ``lives``, ``room``, ``life_lost``, then ``abstract`` / ``predicates``
-    and ``("next", "option_reward"/"option_done"/"option_truncated")``. A life loss ends the
+    ``ram_stable``, ``lives``, ``room``, ``life_lost``, then ``abstract`` / ``predicates``,
+    ``("next", "option_reward"/"option_done"/"option_truncated")`` and the planner's option
+    keys (``option``, ``option_id``, ``option_start``, ``option_start_predicates``,
+    ``option_goal``, ``epsilon``, ``option_eval``, ``option_steps``, ``option_return``: state
+    and observation keys, see :mod:`daqn.abstraction.option_keys`), so a stock TorchRL
+    ``Collector`` can run :class:`daqn.planner.module.PlannerPolicy` on it. A life loss ends the
     running option (``life_lost`` is the option signal's life-loss key) unless
     ``life_loss_ends_option=False``: then only game over and a change of abstract state end it,
     the paper's L0 terminal set (the option runs on through the respawn).
@@ -241,14 +247,16 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
 
     Returns:
         an :class:`~daqn.envs.ale_fast.AtariTransformedEnv` (a ``TransformedEnv`` of
-        ``AtariEnv`` with ``Compose(AbstractStateTransform, OptionSignalTransform)``).
+        ``AtariEnv`` with the three transforms ``Compose(AbstractStateTransform,
+        OptionSignalTransform, OptionKeysTransform)``).
 
     Example:
         >>> env = make_atari_env("montezuma", seed=0)
         >>> td = env.reset()
-        >>> td["observation"].shape, int(td["room"])
-        (torch.Size([4, 84, 84]), 1)
+        >>> td["observation"].shape, int(td["room"]), int(td["option_id"])
+        (torch.Size([4, 84, 84]), 1, -2)
     """
+    from daqn.abstraction.option_keys import OptionKeysTransform
     from daqn.abstraction.option_signal import OptionSignalTransform
     from daqn.abstraction.transform import AbstractStateTransform
     from daqn.envs.ale_fast import AtariEnv, AtariTransformedEnv
@@ -269,6 +277,7 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
     env = AtariTransformedEnv(
         base, AbstractStateTransform(projection),
         OptionSignalTransform(step_cap=step_cap, life_lost_key="life_lost" if life_loss_ends_option else None),
+        OptionKeysTransform(projection.spec.num_attributes, projection.spec.num_predicates),
     )
     env.abstraction = projection.spec
     env.projection = projection
