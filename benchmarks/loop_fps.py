@@ -9,7 +9,7 @@ optimizer (``daqn.agents.learner.make_optimizer``, RMSProp as in DQN).
 * DQN: ``torchrl.collectors.Collector`` + ``QValueActor`` (+ ``EGreedyModule``),
   ``TensorDictReplayBuffer(LazyTensorStorage)``, ``DQNLoss(delay_value=True, double_dqn=True)``,
   ``HardUpdate``.
-* DAQN: ``DAQNAgent`` as ``daqn-train`` builds it (PlannerCollector, MultiHeadQNet heads,
+* DAQN: ``DAQNAgent`` as ``daqn-train`` builds it (PlannerCollector: a stock Collector with the planner, MultiHeadQNet heads,
   OptionReplayBuffer, DDQN+MMC loss through ``DQNLearner``).
 
 The rounds alternate (DQN, DAQN, DQN, DAQN, ...) after a warm-up past the learning start, so

@@ -47,8 +47,7 @@ class AgentLoop(DAQNLoop):
         self.name, self.cfg = name, cfg
         self.env, eval_env = build_envs(cfg)
         eval_env.close()
-        self.agent = instantiate(cfg.agent, env=self.env, device="cpu", seed=seed,
-                                 step_cap=cfg.env.step_cap, _recursive_=False)
+        self.agent = instantiate(cfg.agent, env=self.env, device="cpu", seed=seed, _recursive_=False)
         self.collector = self.agent.make_collector(self.env, frames_per_batch=cfg.collector.frames_per_batch,
                                                    total_frames=-1)
         self._batches = iter(self.collector)

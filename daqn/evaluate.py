@@ -33,7 +33,7 @@ def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu"):
     from hydra.utils import instantiate
 
     agent = instantiate(cfg.agent, env=env, device=device, seed=int(cfg.get("seed", 0)),
-                        step_cap=cfg.env.step_cap, _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
+                        _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
     state = dict(ckpt["agent"])
     state.pop("replay", None)
     agent.load_state_dict(state)

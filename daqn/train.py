@@ -150,8 +150,7 @@ def train(cfg: DictConfig, opened: OpenedRun) -> dict:
     env, eval_env = build_envs(cfg)
     # Atari counts emulator frames (the paper's 50M); one agent step is frame_skip of them.
     frames_per_step = int(cfg.env.get("frame_skip", 1))
-    agent = instantiate(cfg.agent, env=env, device=device, seed=cfg.seed, step_cap=cfg.env.step_cap,
-                        _recursive_=False)
+    agent = instantiate(cfg.agent, env=env, device=device, seed=cfg.seed, _recursive_=False)
     opened.commit(cfg)  # everything checked: from here on the run directory is written
     logger = RunLogger(
         run_dir, columns=METRIC_COLUMNS, backends=tuple(cfg.logger.backends),

@@ -3,15 +3,15 @@ buffer and loss, your own optimizer and target-network updater.
 
     python examples/stock_collector.py --frames 30000
 
-The pieces: ``agent.policy`` (the planner's ``PlannerPolicy``, which starts options, then the
-multi-head Q-network with its per-option epsilon) runs under ``torchrl.collectors.Collector``;
-the env's ``OptionKeysTransform`` (installed by ``make_env``) carries the running option from step
-to step and caps its length; ``OptionRecorder`` hands the planner, in this process, the option
-runs that ended in each batch; ``agent.replay`` is a ``torchrl.data.TensorDictReplayBuffer`` whose
-``extend`` stores option runs with their Monte-Carlo returns, and ``agent.loss`` is a
+The pieces: ``agent.policy`` (the planner's ``PlannerPolicy``, which closes and starts options,
+then the multi-head Q-network with its per-option epsilon) runs under
+``torchrl.collectors.Collector``; the env's ``OptionKeysTransform`` (installed by ``make_env``)
+carries the running option from step to step and caps its length; the planner policy hands the
+planner each option run at the step after it ended, ``agent.recorder`` those that ended with
+their episode; ``agent.replay`` is a ``torchrl.data.TensorDictReplayBuffer`` whose ``extend`` stores option runs with their Monte-Carlo returns, and ``agent.loss`` is a
 ``torchrl.objectives.LossModule`` (Double DQN mixed with Monte-Carlo returns, one head per option).
-Difference from ``daqn-train``: the planner learns an option's outcome when its batch arrives (up
-to ``frames_per_batch`` steps late), not at the step it ends.
+``daqn-train`` runs the same pieces (``agent.make_collector`` is this Collector with the recorder
+as its ``postproc``) with its own learner, logging and checkpoints.
 """
 from __future__ import annotations
 
@@ -24,7 +24,6 @@ from torchrl.objectives import HardUpdate
 
 import daqn
 from daqn.envs import make_env
-from daqn.planner.module import OptionRecorder
 
 
 def main(argv=None):
@@ -47,12 +46,11 @@ def main(argv=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # TorchRL 0.16's InitTracker default, announced
         collector = Collector(env, agent.policy, frames_per_batch=args.frames_per_batch, total_frames=args.frames)
-    recorder = OptionRecorder(agent.planner)
     frames, next_eval = 0, args.eval_every
     try:
         for batch in collector:
             frames += batch.numel()
-            recorder(batch)             # L1: the option runs that ended in this batch
+            agent.recorder(batch)       # L1: the option runs that ended with an episode
             agent.replay.extend(batch)  # L0 replay: finished option runs, with their returns
             if len(agent.replay) >= args.learning_starts:
                 for _ in range(batch.numel() // 4):  # one update every 4 frames, as the paper
@@ -65,12 +63,12 @@ def main(argv=None):
             if frames >= next_eval or frames >= args.frames:
                 reward = agent.evaluate(eval_env, frames=args.eval_frames)
                 stats = agent.stats()
-                print(f"frames {frames:>7}  eval_reward {reward:.3f}  option_runs {recorder.option_runs}  "
+                print(f"frames {frames:>7}  eval_reward {reward:.3f}  option_runs {agent.recorder.option_runs}  "
                       f"l1_states {stats['l1_states']}  l1_options {stats['l1_options']}", flush=True)
                 next_eval += args.eval_every
     finally:
         collector.shutdown()
-    print(f"done: {frames} frames on a stock Collector, {recorder.option_runs} option runs recorded")
+    print(f"done: {frames} frames on a stock Collector, {agent.recorder.option_runs} option runs recorded")
 
 
 if __name__ == "__main__":

@@ -36,5 +36,5 @@ def build_agent(*overrides):
     with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
         cfg = compose("config", overrides=list(overrides))
     env, eval_env = build_envs(cfg)
-    agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+    agent = instantiate(cfg.agent, env=env, device="cpu", seed=0, _recursive_=False)
     return cfg, env, eval_env, agent

@@ -105,7 +105,7 @@ def test_planner_with_oracle_skills_succeeds():
     env = factory.make_env("four_rooms", seed=0, step_cap=500)
     oracle = OracleL0(env, seed=0)
     planner = RMaxPlanner(4, 3, m=2, n_explore=2, gamma=0.95, seed=0)
-    collector = PlannerCollector(env, oracle, planner, frames_per_batch=100, total_frames=1500, step_cap=500)
+    collector = PlannerCollector(env, oracle, planner, frames_per_batch=100, total_frames=1500)
     for _ in collector:
         pass
     model = planner.model

@@ -1,11 +1,14 @@
-"""PlannerCollector on the hand-made TorchRL chain env (tests/chain_env.py)."""
+"""PlannerCollector (a stock TorchRL Collector with the planner) on the chain env (tests/chain_env.py)."""
 import os
-import pickle
 import sys
 
 import pytest
 import torch
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
 
+from daqn.abstraction.option_keys import OptionKeysTransform
+from daqn.agents.common import finished_returns
 from daqn.planner import RMaxPlanner
 from daqn.planner.collector import PlannerCollector
 
@@ -13,12 +16,16 @@ sys.path.insert(0, os.path.dirname(__file__))  # tests/chain_env.py, however pyt
 from chain_env import ChainEnv, ScriptedPolicy, reachable_states  # noqa: E402
 
 
-def make(batch=(), step_cap=20, collector_cap=500, fpb=40, total=200, seed=0, **kw):
-    env = ChainEnv(batch_size=batch, max_steps=60, step_cap=step_cap)
+def chain(batch=(), max_steps=60, step_cap=20):
+    """The chain env with the planner's option keys declared and carried, as make_env builds envs."""
+    return TransformedEnv(ChainEnv(batch_size=batch, max_steps=max_steps, step_cap=step_cap), OptionKeysTransform(4, 2))
+
+
+def make(batch=(), step_cap=20, fpb=40, total=200, seed=0, **kw):
     planner = RMaxPlanner(4, 2, m=3, n_explore=8, gamma=0.95, seed=seed, **kw)
     policy = ScriptedPolicy(seed, use_epsilon=False)
-    return PlannerCollector(env, policy, planner, frames_per_batch=fpb, total_frames=total,
-                            step_cap=collector_cap), planner
+    return PlannerCollector(chain(batch, step_cap=step_cap), policy, planner, frames_per_batch=fpb,
+                            total_frames=total), planner
 
 
 def check_option_bookkeeping(batch):
@@ -35,8 +42,9 @@ def check_option_bookkeeping(batch):
 
 def test_single_env_batches_keys_and_total_frames():
     collector, planner = make(fpb=40, total=200)
-    batches = list(collector)
-    assert len(batches) == 5 and collector.frames == 200
+    assert isinstance(collector, Collector)
+    batches = [b.clone() for b in collector]
+    assert len(batches) == 5 and sum(b.numel() for b in batches) == 200
     b = batches[0]
     assert b.batch_size == torch.Size([40])
     assert b["option"].dtype == torch.int64 and b["option"].shape == (40,)
@@ -56,12 +64,11 @@ def test_single_env_batches_keys_and_total_frames():
 
 def test_batched_env_shape_and_learning_reaches_goal():
     collector, planner = make(batch=(3,), fpb=60, total=1200)
-    rewards = []
+    rewards, running = [], torch.zeros(3, dtype=torch.float64)
     for batch in collector:
         assert batch.batch_size == torch.Size([3, 20])
         check_option_bookkeeping(batch)
-        rewards += collector.drain_episode_rewards()
-    assert collector.episode_rewards == []  # drained
+        rewards += finished_returns(batch, running)
     assert collector.episodes == len(rewards) > 0
     assert set(planner.model.state_attrs) == reachable_states()
     assert max(rewards) == 1.0  # went back for the key, unlocked the door, reached the goal
@@ -69,8 +76,8 @@ def test_batched_env_shape_and_learning_reaches_goal():
     assert torch.all(heads <= planner.model.num_options)
 
 
-def test_collector_step_cap_ends_options():
-    collector, planner = make(step_cap=1000, collector_cap=3, fpb=60, total=60)
+def test_the_env_step_cap_ends_options_in_the_collector():
+    collector, planner = make(step_cap=3, fpb=60, total=60)
     batch = next(iter(collector))
     assert int(batch["option_steps"].max()) <= 2
     assert collector.option_runs >= 60 // 3 - 1
@@ -80,7 +87,7 @@ def test_evaluation_collector_uses_known_options():
     collector, planner = make(batch=(2,), fpb=40, total=1200)
     for _ in collector:
         pass
-    ev = PlannerCollector(ChainEnv(batch_size=(2,), max_steps=60), ScriptedPolicy(1, use_epsilon=False),
+    ev = PlannerCollector(chain((2,)), ScriptedPolicy(1, use_epsilon=False),
                           planner, frames_per_batch=40, total_frames=40, evaluate=True)
     batch = next(iter(ev))
     ran = batch["option"] > 0
@@ -91,19 +98,12 @@ def test_evaluation_collector_uses_known_options():
         assert planner.model.tries[head - 1] >= planner.vi.m
 
 
-def test_state_dict_roundtrip_and_bad_input():
-    collector, planner = make(fpb=40, total=80)
-    for _ in collector:
-        pass
-    sd = pickle.loads(pickle.dumps(collector.state_dict()))
-    other, _ = make(fpb=40, total=80)
-    other.load_state_dict(sd)
-    assert other.frames == 80 and other.planner.stats()["l1_states"] == planner.stats()["l1_states"]
-    with pytest.raises(ValueError, match="frames_per_batch"):
-        PlannerCollector(ChainEnv(batch_size=(4,)), ScriptedPolicy(), planner, frames_per_batch=2)
+def test_bad_total_frames_and_an_empty_run():
+    planner = RMaxPlanner(4, 2, seed=0)
     with pytest.raises(ValueError, match="total_frames"):
-        PlannerCollector(ChainEnv(), ScriptedPolicy(), planner, frames_per_batch=2, total_frames=-5)
-    assert list(PlannerCollector(ChainEnv(), ScriptedPolicy(), planner, frames_per_batch=2, total_frames=0)) == []
+        PlannerCollector(chain(), ScriptedPolicy(), planner, frames_per_batch=2, total_frames=-5)
+    assert [b for b in PlannerCollector(chain(), ScriptedPolicy(), planner, frames_per_batch=2, total_frames=0)] == []
+    assert planner.option_runs == 0
 
 
 class StartRecordingPlanner(RMaxPlanner):
@@ -115,10 +115,9 @@ class StartRecordingPlanner(RMaxPlanner):
 
 
 def test_episode_starts_are_marked_for_the_planner():
-    env = ChainEnv(max_steps=60, step_cap=20)
     planner = StartRecordingPlanner(4, 2, m=3, n_explore=8, gamma=0.95, seed=0)
-    collector = PlannerCollector(env, ScriptedPolicy(0, use_epsilon=False), planner, frames_per_batch=40,
-                                 total_frames=400, step_cap=500)
+    collector = PlannerCollector(chain(), ScriptedPolicy(0, use_epsilon=False), planner, frames_per_batch=40,
+                                 total_frames=400)
     for _ in collector:
         pass
     assert planner.starts[0] and sum(planner.starts) == collector.episodes + 1  # the first reset too

@@ -106,7 +106,6 @@ def test_the_agent_trains_in_a_plain_torchrl_loop():
     """Stock Collector on agent.policy, agent.replay.extend, agent.loss on agent.replay.sample(32)."""
     import daqn
     from daqn.envs import make_env
-    from daqn.planner.module import OptionRecorder
 
     torch.manual_seed(0)
     env = make_env("four_rooms", seed=0, step_cap=50, abstraction=RoomBands)  # options within a few steps
@@ -115,9 +114,9 @@ def test_the_agent_trains_in_a_plain_torchrl_loop():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         collector = Collector(env, agent.policy, frames_per_batch=100, total_frames=1500)
-    recorder, losses = OptionRecorder(agent.planner), []
+    losses = []
     for batch in collector:
-        recorder(batch)
+        agent.recorder(batch)  # the policy hands L1 the runs it closes, the recorder those ending an episode
         agent.replay.extend(batch)
         if len(agent.replay) >= 200:
             sample = agent.replay.sample(32)
@@ -128,7 +127,7 @@ def test_the_agent_trains_in_a_plain_torchrl_loop():
             losses.append(loss.item())
     collector.shutdown()
     assert len(agent.replay) + agent.replay.num_pending == 1500  # every step stored once
-    assert recorder.option_runs == agent.planner.option_runs > 0 and agent.stats()["l1_options"] >= 2
+    assert agent.recorder.option_runs == agent.planner.option_runs > 0 and agent.stats()["l1_options"] >= 2
     assert len(losses) >= 10 and all(map(torch.isfinite, map(torch.tensor, losses)))
     heads = agent.replay.options_present().tolist()
     assert len(heads) >= 2 and max(heads) < agent.qnet.num_heads  # discovered options' heads are trained

@@ -186,7 +186,7 @@ def test_an_unknown_choice_is_a_user_error_behind_hydra_instantiate(override):
     cfg = config(override)
     with pytest.raises(Exception) as raised:
         env, _ = build_envs(cfg)
-        instantiate(cfg.agent, env=env, device="cpu", seed=0, step_cap=cfg.env.step_cap, _recursive_=False)
+        instantiate(cfg.agent, env=env, device="cpu", seed=0, _recursive_=False)
     assert isinstance(user_error(raised.value), ConfigError) and "bogus" in str(user_error(raised.value))
 
 

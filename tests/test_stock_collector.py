@@ -18,7 +18,6 @@ from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.envs.factory import make_env
 from daqn.planner import EXPLORE, RMaxPlanner
-from daqn.planner.collector import PlannerCollector
 from daqn.planner.module import OptionRecorder, PlannerPolicy
 
 CAP = 20
@@ -76,60 +75,32 @@ def test_env_declares_the_option_keys_and_keeps_the_no_planner_semantics():
     assert steps == [(1, False), (2, False), (3, True)]
 
 
-def strip_option_keys(env):
-    assert isinstance(env.transform.pop(), OptionKeysTransform)
-    return env
-
-
-@pytest.mark.parametrize("num_envs", [None, 2])
-def test_planner_collector_batches_are_unchanged(num_envs):
-    """PlannerCollector overwrites the root option keys: the same batches with or without the transform."""
-    def run(strip):
-        if num_envs is None:
-            env = make_env("four_rooms", seed=0, step_cap=CAP)
-            env = strip_option_keys(env) if strip else env
-        else:
-            from torchrl.envs import SerialEnv
-            env = SerialEnv(num_envs, lambda: (strip_option_keys if strip else (lambda e: e))(
-                make_env("four_rooms", step_cap=CAP)))
-            env.set_seed(0)
-            env.abstraction = make_env("four_rooms").abstraction
-        planner, qnet, l0 = l0_and_planner(env)
-        policy = TensorDictSequential(HeadAllocator(planner, qnet), l0)
-        torch.manual_seed(1)
-        collector = PlannerCollector(env, policy, planner, frames_per_batch=100, total_frames=300, step_cap=CAP)
-        batches = [b.clone() for b in collector]
-        collector.shutdown()
-        return batches, planner.state_dict()["model"]
-
-    before, model_before = run(strip=True)
-    after, model_after = run(strip=False)
-    for old, new in zip(before, after, strict=True):
-        for key in old.keys(True, True):
-            assert torch.equal(old[key], new[key]), key
-    assert str(model_before) == str(model_after)
-
-
-def collect_with_stock_collector(env, frames, fpb, **kwargs):
+def collect_with_stock_collector(env, frames, fpb, record_inline=True, **kwargs):
     planner, qnet, l0 = l0_and_planner(env)
-    policy = TensorDictSequential(PlannerPolicy(planner), HeadAllocator(planner, qnet), l0)
+    planner_policy = PlannerPolicy(planner, record=record_inline)
+    policy = TensorDictSequential(planner_policy, HeadAllocator(planner, qnet), l0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # TorchRL 0.16's InitTracker default, announced
         collector = Collector(env, policy, frames_per_batch=fpb, total_frames=frames, **kwargs)
-    recorder = OptionRecorder(planner)
-    batches, recorded = [], 0
+    recorder = OptionRecorder(planner, episode_ends_only=record_inline, runs=planner_policy.runs)
+    batches, at_episode_ends = [], 0
     for batch in collector:
-        recorded += len(recorder(batch))
+        at_episode_ends += len(recorder(batch))
         batches.append(batch.clone())
     collector.shutdown()
-    return planner, recorder, batches, recorded
+    return planner, recorder, batches, at_episode_ends
 
 
 def test_stock_collector_runs_the_planner_and_caps_options():
     env = make_env("four_rooms", seed=0, step_cap=CAP, abstraction=RoomBands)
-    planner, recorder, batches, recorded = collect_with_stock_collector(env, frames=600, fpb=100)
+    planner, recorder, batches, at_episode_ends = collect_with_stock_collector(env, frames=600, fpb=100)
     ends = sum(int(option_ends(b).sum()) for b in batches)
-    assert recorded == recorder.option_runs == planner.option_runs == ends > 0
+    # the policy records a run at the step after it ended (the last step's run is still open), the
+    # recorder those that ended with their episode
+    last = batches[-1][-1]
+    open_run = int(bool(option_ends(last)) and not bool(last["next", "done"]))
+    assert recorder.option_runs == planner.option_runs == ends - open_run > 0
+    assert at_episode_ends == sum(int(b["next", "done"].sum()) for b in batches)
     stats = planner.stats()
     assert stats["l1_states"] >= 3 and stats["l1_options"] >= 2  # the L1 model learnt from the batches
     batch = torch.cat(batches, 0)  # [T] in time order
@@ -154,8 +125,8 @@ def test_stock_collector_runs_the_planner_and_caps_options():
 
 def test_stock_collector_on_a_batched_env_with_init_tracker():
     env = make_env("four_rooms", num_envs=2, seed=0, step_cap=CAP, abstraction=RoomBands)
-    planner, recorder, batches, recorded = collect_with_stock_collector(
-        env, frames=200, fpb=100, auto_register_policy_transforms=True)  # appends InitTracker (is_init)
+    planner, recorder, batches, recorded = collect_with_stock_collector(  # the recorder records every run
+        env, frames=200, fpb=100, record_inline=False, auto_register_policy_transforms=True)  # + InitTracker
     assert batches[0].batch_size == (2, 50) and "is_init" in batches[0].keys()
     assert recorded == planner.option_runs == sum(int(option_ends(b).sum()) for b in batches) > 0
     assert planner.stats()["l1_states"] >= 2

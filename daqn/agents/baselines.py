@@ -70,8 +70,7 @@ class DDQNAgent:
     def __init__(self, env, device, seed: int, name: str = "ddqn", epsilon_start: float = 1.0,
                  epsilon_end: float = 0.01, epsilon_frames: int = 1_000_000, eval_epsilon: float = 0.01,
                  intrinsic_beta: float = 0.0, network=None, replay=None, optim=None, learner=None,
-                 step_cap: int | None = None, _target_: str | None = None):
-        # step_cap is accepted for a uniform interface: the baselines have no options to cap
+                 _target_: str | None = None):
         self.name, self.device = name, torch.device(device)
         self.bonus = None
         self.reward_key = ("next", "reward")

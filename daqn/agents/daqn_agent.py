@@ -12,29 +12,32 @@ from tensordict import TensorDictBase
 
 from daqn.agents.common import StepHook, mean_eval_return
 from daqn.agents.head_init import HEAD_INITS
-from daqn.agents.skills import LearnedSkills, OracleSkills, Sequence
+from daqn.agents.skills import LearnedSkills, OracleSkills
 from daqn.config import PlannerConfig
 from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
-from daqn.planner.module import PlannerPolicy
+from daqn.planner.module import OptionRecorder, PlannerPolicy, Sequence
 from daqn.planner.planner import RMaxPlanner
 
 __all__ = ["DAQNAgent", "joint_group", "L0_KINDS"]
 
 L0_KINDS = ("dqn", "oracle")
+#: frames per evaluation batch: the planner records an evaluation's options from its batches
+EVAL_BATCH = 32
 
 
 class DAQNAgent:
     """L1 R-Max planner + L0 multi-head DQN (or oracle skills), driven by ``daqn.train``.
 
     The TorchRL pieces: ``policy`` (the planner's :class:`PlannerPolicy`, the head allocator and the
-    multi-head Q-network with its per-option epsilon) for a stock ``Collector``; ``l0_policy``, the
-    same without the planner, for :class:`PlannerCollector`, which runs the planner itself;
-    ``replay`` (a ``torchrl.data.TensorDictReplayBuffer``); ``loss`` (a ``LossModule``).
+    multi-head Q-network with its per-option epsilon) for a stock ``Collector``, with ``recorder``
+    (an :class:`~daqn.planner.module.OptionRecorder`) on its batches; ``l0_policy``, the same without
+    the planner; ``replay`` (a ``torchrl.data.TensorDictReplayBuffer``); ``loss`` (a ``LossModule``).
+    ``make_collector`` builds that collector (:class:`PlannerCollector`), as ``daqn-train`` runs it.
     """
 
     def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
-                 network=None, replay=None, optim=None, learner=None, step_cap: int | None = None,
+                 network=None, replay=None, optim=None, learner=None,
                  relabel_fraction: float = 0.0, success_fraction: float = 0.0, _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
@@ -44,7 +47,6 @@ class DAQNAgent:
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction
         self.spec = spec
-        self.step_cap = int(step_cap if step_cap is not None else getattr(_option_signal(env), "step_cap", 500))
         self.planner = RMaxPlanner(
             spec.num_attributes, spec.num_predicates, m=planner.m, n_explore=planner.n_explore,
             rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
@@ -55,14 +57,16 @@ class DAQNAgent:
         )
         self._epsilons: list[float] = []
         # the L0 side: the skills that carry the options out (daqn/agents/skills.py)
-        if l0 == "oracle":
+        if l0 == "oracle":  # it plans on its own env's simulator: in-process envs only
             self.skills = OracleSkills(env, seed)
-            self.policy = self.skills.policy  # it plans on its own env's simulator: PlannerCollector only
         else:
             self.skills = LearnedSkills(env, self.planner, self.device, seed, network, replay, optim, learner,
                                         planner.min_epsilon, relabel_fraction, success_fraction)
-            self.policy = Sequence(PlannerPolicy(self.planner), self.skills.policy)
         self.l0_policy = self.skills.policy
+        self.planner_policy = PlannerPolicy(self.planner)
+        self.policy = Sequence(self.planner_policy, self.l0_policy)
+        #: beside ``policy`` in a stock loop: the option runs that end with an episode
+        self.recorder = OptionRecorder(self.planner, runs=self.planner_policy.runs)
 
     # the L0 side's pieces, as the loop and the tools reach them
     @property
@@ -97,8 +101,10 @@ class DAQNAgent:
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int) -> PlannerCollector:
+        """A stock ``Collector`` over ``policy`` recording the finished options into the planner
+        (``total_frames``: -1 no end, 0 nothing)."""
         self.collector = PlannerCollector(env, self.l0_policy, self.planner, frames_per_batch=frames_per_batch,
-                                          total_frames=total_frames, step_cap=self.step_cap)
+                                          total_frames=total_frames, planner_policy=self.planner_policy)
         return self.collector
 
     def observe(self, batch: TensorDictBase) -> list[float]:
@@ -121,10 +127,9 @@ class DAQNAgent:
         policy = self.skills.eval_policy_for(env)
         if on_step is not None:
             policy = Sequence(StepHook(on_step), policy)
-        collector = PlannerCollector(env, policy, self.planner,
-                                     frames_per_batch=min(frames, 500), total_frames=frames,
-                                     step_cap=self.step_cap, evaluate=True)
         before = self.planner.state_dict()  # a snapshot: fresh lists, arrays and dicts
+        collector = PlannerCollector(env, policy, self.planner, frames_per_batch=min(frames, EVAL_BATCH),
+                                     total_frames=frames, evaluate=True)
         try:
             mean = mean_eval_return(collector, report)
             if report is not None:
@@ -132,6 +137,7 @@ class DAQNAgent:
                               option_failures=self._failure_table(collector.option_failures))
             return mean
         finally:
+            collector.shutdown(close_env=False)
             self.planner.load_state_dict(before)
 
     def _failure_table(self, failures, listed: int = 10) -> list[dict]:
@@ -180,18 +186,3 @@ def joint_group(spec, names) -> list[int]:
                           f"its attributes: {', '.join(spec.attributes)}")
     return [spec.index(n) for n in names if n in spec.attributes]
 
-
-def _option_signal(env):
-    """The env's OptionSignalTransform (for its step cap), or None (batched envs are not probed:
-    a ParallelEnv would forward the attribute lookup to its workers)."""
-    from torchrl.envs import TransformedEnv
-
-    from daqn.abstraction.option_signal import OptionSignalTransform
-
-    if not isinstance(env, TransformedEnv):
-        return None
-    transform = env.transform
-    for t in (transform if transform is not None and hasattr(transform, "__iter__") else [transform]):
-        if isinstance(t, OptionSignalTransform):
-            return t
-    return None

@@ -20,9 +20,10 @@ from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, L1StateTags, OptionRelabeler
 from daqn.agents.success_replay import SuccessReplay
+from daqn.planner.module import Sequence
 from daqn.planner.planner import EXPLORE_HEAD, RMaxPlanner, head_of, heads_needed
 
-__all__ = ["HeadAllocator", "EvalEpsilon", "LearnedSkills", "OracleSkills", "Sequence"]
+__all__ = ["HeadAllocator", "EvalEpsilon", "LearnedSkills", "OracleSkills"]
 
 
 class HeadAllocator(TensorDictModuleBase):
@@ -78,21 +79,6 @@ class EvalEpsilon(TensorDictModuleBase):
         eps = tensordict.get("epsilon")
         explore = tensordict.get("option").reshape(eps.shape) == EXPLORE_HEAD
         tensordict.set("epsilon", torch.where(explore, eps, eps.clamp(max=self.epsilon)))
-        return tensordict
-
-
-class Sequence(TensorDictModuleBase):
-    """Calls modules in order (a TensorDictSequential without key bookkeeping)."""
-
-    def __init__(self, *modules):
-        super().__init__()
-        self.modules_ = torch.nn.ModuleList(modules)
-        self.in_keys = sorted({k for m in modules for k in m.in_keys}, key=str)
-        self.out_keys = sorted({k for m in modules for k in m.out_keys}, key=str)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        for module in self.modules_:
-            tensordict = module(tensordict)
         return tensordict
 
 

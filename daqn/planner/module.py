@@ -1,30 +1,30 @@
-"""The L1 planner as TorchRL pieces: a policy module that starts options, a batch-side recorder.
+"""The L1 planner as TorchRL pieces: a policy module that closes and starts options, a batch-side recorder.
 
 With the env's :class:`~daqn.abstraction.option_keys.OptionKeysTransform` (``make_env``
 installs it) carrying the option keys from step to step and counting ``option_steps`` /
 ``option_return``, a stock TorchRL collector runs DAQN:
 
-* :class:`PlannerPolicy` goes before the L0 policy. Where a new option must start (after a reset,
-  ``option_id == NO_OPTION``; after an option end, ``option_done`` / ``option_truncated`` carried
-  to the root by ``step_mdp``; or ``is_init`` when an ``InitTracker`` is there) it calls
-  ``planner.choose`` and writes the option keys; elsewhere the running option's keys stay.
-  It never calls ``planner.record``.
-* :class:`OptionRecorder` (or :func:`record_finished_options`) runs in the main process on each
-  collected batch: it finds, in time order, the steps whose ``("next", ...)`` ended an option
-  and hands the planner <start, option, summed env reward, F(s_term), terminal>.
+* :class:`PlannerPolicy` goes before the L0 policy. Where the running option ended at the last
+  step (``option_done`` / ``option_truncated``, carried to the root by ``step_mdp``) it hands the
+  planner that run, <start, option, summed env reward, F(s_term), not terminal>, as the paper's
+  Algorithm 1 does at the step; then, there and after a reset (``option_id == NO_OPTION``, or
+  ``is_init`` when an ``InitTracker`` is there), it calls ``planner.choose`` and writes the option
+  keys. Elsewhere the running option's keys stay.
+* :class:`OptionRecorder` runs on each collected batch, in the process that owns the planner. A
+  run that ends with its episode is gone from the root after the reset, so the recorder hands
+  the planner those (terminal or truncated with the episode), in time order. Beside a policy that
+  does not record (``PlannerPolicy(planner, record=False)``, e.g. the copies in a multi-process
+  collector's workers) it records every run: ``OptionRecorder(planner, episode_ends_only=False)``.
 
-Recording from batches keeps one L1 learner whatever the collector: workers only choose. The
-planner sees an option's outcome when its batch arrives, not at the step it ends (up to
-``frames_per_batch`` steps later), which ``PlannerCollector`` does step by step.
+Both count into one :class:`OptionRuns` (runs, successes, failures by kind, episodes).
 
 Example:
-    >>> from tensordict.nn import TensorDictSequential
     >>> from torchrl.collectors import Collector
-    >>> policy = TensorDictSequential(PlannerPolicy(planner), l0_policy)
-    >>> collector = Collector(env, policy, frames_per_batch=64, total_frames=640)
-    >>> recorder = OptionRecorder(planner)
+    >>> planner_policy = PlannerPolicy(planner)
+    >>> collector = Collector(env, Sequence(planner_policy, l0_policy), frames_per_batch=64, total_frames=640)
+    >>> recorder = OptionRecorder(planner, runs=planner_policy.runs)
     >>> for batch in collector:
-    ...     recorder(batch)           # the planner learns in this process
+    ...     recorder(batch)           # the runs that ended with an episode
 
 Multi-process collectors (``MultiSyncCollector``) are a follow-up: each worker holds its own
 copy of the planner inside its policy, so after the main process records a batch the workers'
@@ -45,7 +45,7 @@ from tensordict.nn import TensorDictModuleBase
 from daqn.abstraction.option_keys import NO_OPTION, OPTION_KEYS
 from daqn.planner.planner import EXPLORE, OptionChoice, RMaxPlanner
 
-__all__ = ["PlannerPolicy", "OptionRecorder", "record_finished_options", "choice_from_row"]
+__all__ = ["PlannerPolicy", "OptionRecorder", "OptionRuns", "Sequence", "record_finished_options", "choice_from_row"]
 
 _WRITTEN = OPTION_KEYS  # every option key the env declares is written when an option starts
 
@@ -58,30 +58,59 @@ def _flags(td: TensorDictBase, key, n: int) -> np.ndarray:
     return value.reshape(n, -1).cpu().numpy().any(-1)
 
 
+#: the option keys that say which run a row belongs to (what :func:`choice_from_row` reads)
+_CHOICE_KEYS = ("option", "option_id", "option_start", "option_start_predicates", "option_goal", "epsilon",
+                "option_eval")
+
+
+class OptionRuns:
+    """The option runs handed to a planner, counted: ``option_runs``, ``option_successes``,
+    ``episodes`` and ``option_failures`` ((start state index, option, "terminated" / "timeout" /
+    "other") -> count, discovered options only; in a single-life grid world "terminated" without
+    success is a death)."""
+
+    def __init__(self):
+        self.option_runs = 0
+        self.option_successes = 0
+        self.episodes = 0
+        self.option_failures: Counter = Counter()
+
+    def record(self, planner: RMaxPlanner, choice: OptionChoice, reward: float, end_abstract, end_predicates,
+               terminal: bool, timeout: bool) -> dict:
+        """``planner.record`` the run and count it; returns the planner's info."""
+        info = planner.record(choice, reward, end_abstract, end_predicates, terminal)
+        self.option_runs += 1
+        self.option_successes += int(info["success"])
+        if not info["success"] and choice.option != EXPLORE:
+            how = "terminated" if terminal else "timeout" if timeout else "other"
+            self.option_failures[(choice.start_index, choice.option, how)] += 1
+        return info
+
+
 class PlannerPolicy(TensorDictModuleBase):
-    """Starts the planner's options in a TensorDict of batch ``[]`` or ``[B]`` before L0 acts.
+    """Closes the ended options and starts the next ones in a TensorDict of batch ``[]`` or ``[B]``.
 
     Args:
-        planner: the L1 agent (:class:`RMaxPlanner`); only ``choose`` is called.
+        planner: the L1 agent (:class:`RMaxPlanner`).
         evaluate: plan without optimism over known options (evaluation runs).
+        record: hand the planner the runs that ended at the last step (see the module
+            docstring); False in a copy that must not learn (a multi-process collector's worker).
+        runs: the :class:`OptionRuns` to count into (a fresh one by default: ``self.runs``).
 
-    Reads ``abstract``, ``predicates``, ``option_id``, ``option_done``, ``option_truncated``
+    Reads ``abstract``, ``predicates``, the option keys, ``option_done``, ``option_truncated``
     (and ``is_init`` when present); writes the option keys of
     :mod:`daqn.abstraction.option_keys` for the envs that start an option (``option_steps`` and
     ``option_return`` at 0). ``choices`` holds the last :class:`OptionChoice` per env.
-
-    Note: a TorchRL ``Collector`` built with buffers calls its policy once at construction, on a
-    copy of the reset tensordict, to learn the policy's output keys. That ``choose`` is dropped
-    (the copy's keys are not kept; the first real step chooses again), but it has the planner
-    observe the reset state and may draw from its RNG when the planner already knows options.
     """
 
-    in_keys = ["abstract", "predicates", "option_id", "option_done", "option_truncated"]
+    in_keys = ["abstract", "predicates", "option_done", "option_truncated", *_WRITTEN]
     out_keys = list(_WRITTEN)
 
-    def __init__(self, planner: RMaxPlanner, evaluate: bool = False):
+    def __init__(self, planner: RMaxPlanner, evaluate: bool = False, record: bool = True,
+                 runs: OptionRuns | None = None):
         super().__init__()
-        self.planner, self.evaluate = planner, bool(evaluate)
+        self.planner, self.evaluate, self.record = planner, bool(evaluate), bool(record)
+        self.runs = OptionRuns() if runs is None else runs
         self.choices: list[OptionChoice | None] = []
         self.options_started = 0
 
@@ -96,7 +125,8 @@ class PlannerPolicy(TensorDictModuleBase):
                            "(make_env installs it)")
         fresh = option_id.reshape(n).cpu().numpy() == NO_OPTION  # reset: no option chosen yet
         episode_start = fresh | _flags(tensordict, "is_init", n)
-        need = episode_start | _flags(tensordict, "option_done", n) | _flags(tensordict, "option_truncated", n)
+        truncated = _flags(tensordict, "option_truncated", n)
+        need = episode_start | _flags(tensordict, "option_done", n) | truncated
         if len(self.choices) != n:
             self.choices = [None] * n
         if not need.any():
@@ -104,6 +134,13 @@ class PlannerPolicy(TensorDictModuleBase):
         cfg = self.planner.config
         abstract = tensordict.get("abstract").reshape(n, cfg["num_attributes"]).cpu().numpy()
         preds = tensordict.get("predicates").reshape(n, cfg["num_predicates"]).cpu().numpy()
+        closing = need & ~episode_start
+        if self.record and closing.any():  # the runs that ended at the last step, in env order
+            rows = _rows(tensordict, (*_CHOICE_KEYS, "option_return"), n)
+            for b in np.flatnonzero(closing):
+                row = {k: v[b] for k, v in rows.items()}
+                self.runs.record(self.planner, choice_from_row(self.planner, row), float(row["option_return"]),
+                                 abstract[b], preds[b], terminal=False, timeout=bool(truncated[b]))
         values = {}
         for key in _WRITTEN:  # copies: never write in place into tensors the env or a batch may hold
             value = tensordict.get(key, None)
@@ -125,6 +162,32 @@ class PlannerPolicy(TensorDictModuleBase):
         return tensordict
 
 
+def _rows(td: TensorDictBase, keys, n: int) -> dict:
+    """``{key: numpy array [n, ...]}`` of ``td``'s entries (batch ``[]`` or ``[n]``)."""
+    out = {}
+    for key in keys:
+        value = td.get(key)
+        out[key] = value.reshape(n, *value.shape[td.batch_dims:]).cpu().numpy()
+    return out
+
+
+class Sequence(TensorDictModuleBase):
+    """Calls TensorDict modules (or plain callables, such as the oracle L0) in order: a
+    ``TensorDictSequential`` without its key selection, which the acting loop does not need."""
+
+    def __init__(self, *modules):
+        super().__init__()
+        self.modules_ = torch.nn.ModuleList([m for m in modules if isinstance(m, torch.nn.Module)])
+        self.steps = tuple(modules)
+        self.in_keys = sorted({k for m in modules for k in getattr(m, "in_keys", ())}, key=str)
+        self.out_keys = sorted({k for m in modules for k in getattr(m, "out_keys", ())}, key=str)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        for step in self.steps:
+            tensordict = step(tensordict)
+        return tensordict
+
+
 def choice_from_row(planner: RMaxPlanner, row: dict) -> OptionChoice:
     """The :class:`OptionChoice` a row of option keys (numpy values of one env step) stands for.
 
@@ -139,8 +202,30 @@ def choice_from_row(planner: RMaxPlanner, row: dict) -> OptionChoice:
                         epsilon=float(row["epsilon"]), evaluation=bool(row["option_eval"]))
 
 
-class OptionRecorder:
-    """Hands the planner the option runs that end in collected batches (the main process's L1 learner).
+class RunCounts:
+    """``option_runs``, ``option_successes``, ``episodes``, ``option_failures`` read from ``self.runs``."""
+
+    runs: OptionRuns
+
+    @property
+    def option_runs(self) -> int:
+        return self.runs.option_runs
+
+    @property
+    def option_successes(self) -> int:
+        return self.runs.option_successes
+
+    @property
+    def episodes(self) -> int:
+        return self.runs.episodes
+
+    @property
+    def option_failures(self) -> Counter:
+        return self.runs.option_failures
+
+
+class OptionRecorder(RunCounts):
+    """Hands the planner the option runs that end in collected batches, in the planner's process.
 
     Call it on each batch (``[T]`` or ``[B, T]``) in collection order. For every step, in time
     order (env by env within a step), whose ``("next", option_done | option_truncated | done)``
@@ -149,17 +234,20 @@ class OptionRecorder:
     end_predicates=("next", "predicates"), terminal=("next", "terminated"))``, the choice rebuilt
     from the step's option keys (:func:`choice_from_row`).
 
-    Attributes: ``option_runs``, ``option_successes``, ``episodes`` and ``option_failures``
-    ((start state index, option, "terminated" / "timeout" / "other") -> count, as in
-    ``PlannerCollector``; "timeout" = ended by ``option_truncated``).
+    Args:
+        planner: the L1 agent.
+        episode_ends_only: record only the runs that end with their episode (``("next", "done")``),
+            the ones a recording :class:`PlannerPolicy` cannot see; False beside a policy that
+            does not record.
+        runs: the :class:`OptionRuns` to count into (share the policy's: ``policy.runs``).
+
+    Its counts are ``runs``'s: ``option_runs``, ``option_successes``, ``episodes``,
+    ``option_failures`` ("timeout" = ended by ``option_truncated``).
     """
 
-    def __init__(self, planner: RMaxPlanner):
-        self.planner = planner
-        self.option_runs = 0
-        self.option_successes = 0
-        self.episodes = 0
-        self.option_failures: Counter = Counter()
+    def __init__(self, planner: RMaxPlanner, episode_ends_only: bool = True, runs: OptionRuns | None = None):
+        self.planner, self.episode_ends_only = planner, bool(episode_ends_only)
+        self.runs = OptionRuns() if runs is None else runs
 
     def __call__(self, batch: TensorDictBase) -> list[dict]:
         """Record the batch's finished options; returns ``planner.record``'s infos, in order."""
@@ -179,33 +267,27 @@ class OptionRecorder:
         done = flag(nxt, "done")
         terminated = flag(nxt, "terminated") if nxt.get("terminated", None) is not None else done
         truncated_option = flag(nxt, "option_truncated")
-        ended = flag(nxt, "option_done") | truncated_option | done
-        ended &= batch.get("option_id").reshape(B, T).cpu().numpy() != NO_OPTION
-        self.episodes += int(done.sum())
+        ended = done if self.episode_ends_only else flag(nxt, "option_done") | truncated_option | done
+        ended = ended & (batch.get("option_id").reshape(B, T).cpu().numpy() != NO_OPTION)
+        self.runs.episodes += int(done.sum())
         if not ended.any():
             return []
-        cols = {k: batch.get(k).reshape(B, T).cpu().numpy() for k in ("option", "option_id", "epsilon", "option_eval")}
+        flat = batch.reshape(B * T)
+        cols = _rows(flat, _CHOICE_KEYS, B * T)
         n, m = self.planner.config["num_attributes"], self.planner.config["num_predicates"]
-        for key, size in (("option_start", n), ("option_start_predicates", m), ("option_goal", n)):
-            cols[key] = batch.get(key).reshape(B, T, size).cpu().numpy()
         end_abs = nxt.get("abstract").reshape(B, T, n).cpu().numpy()
         end_pred = nxt.get("predicates").reshape(B, T, m).cpu().numpy()
         ret = nxt.get("option_return").reshape(B, T).cpu().numpy()
         infos = []
         for t in range(T):
             for b in np.flatnonzero(ended[:, t]):
-                choice = choice_from_row(self.planner, {k: v[b, t] for k, v in cols.items()})
-                info = self.planner.record(choice, float(ret[b, t]), end_abs[b, t], end_pred[b, t],
-                                           bool(terminated[b, t]))
-                self.option_runs += 1
-                self.option_successes += int(info["success"])
-                if not info["success"] and choice.option != EXPLORE:
-                    how = "terminated" if terminated[b, t] else "timeout" if truncated_option[b, t] else "other"
-                    self.option_failures[(choice.start_index, choice.option, how)] += 1
-                infos.append(info)
+                choice = choice_from_row(self.planner, {k: v[b * T + t] for k, v in cols.items()})
+                infos.append(self.runs.record(self.planner, choice, float(ret[b, t]), end_abs[b, t], end_pred[b, t],
+                                              terminal=bool(terminated[b, t]), timeout=bool(truncated_option[b, t])))
         return infos
 
 
 def record_finished_options(planner: RMaxPlanner, batch: TensorDictBase) -> list[dict]:
-    """One-shot :class:`OptionRecorder`: record the option runs that end in ``batch``."""
-    return OptionRecorder(planner)(batch)
+    """One-shot :class:`OptionRecorder` of every option run that ends in ``batch`` (beside a policy that
+    does not record)."""
+    return OptionRecorder(planner, episode_ends_only=False)(batch)

@@ -61,6 +61,9 @@ class OracleL0:
             learned L0 is evaluated, at ``eval.epsilon``; training plays the plan).
     """
 
+    in_keys = ["option_start", "option_goal"]
+    out_keys = ["action"]
+
     def __init__(self, env, projection=None, num_actions: int = 4, max_nodes: int = 200_000, seed: int = 0,
                  epsilon: float = 0.0):
         self.env = env
