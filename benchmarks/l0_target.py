@@ -78,7 +78,7 @@ def dataset(task: StartRoomOption, runs: int) -> tuple[TensorDict, list]:
     col = lambda j, dtype: torch.tensor(np.array([r[j] for r in rows]), dtype=dtype)
     n = len(rows)
     td = TensorDict(
-        observation=col(0, torch.uint8), option=torch.ones(n, dtype=torch.long), action=col(1, torch.long),
+        observation=col(0, torch.uint8), head=torch.ones(n, dtype=torch.long), action=col(1, torch.long),
         mc_return=col(5, torch.float32),
         next=TensorDict(observation=col(3, torch.uint8), option_reward=col(2, torch.float32),
                         option_done=col(4, torch.bool), batch_size=[n]),

@@ -29,7 +29,7 @@ def _atari_like_batch(start: int, T: int, episode_len: int, gen: torch.Generator
     return TensorDict({
         "observation": obs,
         "action": torch.randint(0, 18, (T,), generator=gen),
-        "option": (t // 50) % 7,
+        "head": (t // 50) % 7,
         "next": {
             "observation": nxt,
             "option_reward": torch.zeros(T, 1),

@@ -239,7 +239,7 @@ def planner_rollout(env, actions):
     for i, a in enumerate(actions):
         goal = start.clone() if goal_is_start else torch.full_like(start, -1)  # reached / explore options
         td.update({"option_start": start, "option_goal": goal, "option_steps": torch.tensor(steps),
-                   "option": torch.tensor(i % 5), "epsilon": torch.tensor(0.05), "action": torch.tensor(a)})
+                   "head": torch.tensor(i % 5), "epsilon": torch.tensor(0.05), "action": torch.tensor(a)})
         transition, td = env.step_and_maybe_reset(td)
         out.append(transition.clone())
         nxt = transition["next"]
@@ -356,7 +356,7 @@ def option_rollout(env, actions, bumps=()):
             oid = OPTION_IDS[k % len(OPTION_IDS)]
             goal = td["abstract"].clone()
             goal[0] += 1  # a planner option towards a neighbouring abstract state
-            td.update({"option": torch.tensor(k % 3), "option_id": torch.tensor(oid),
+            td.update({"head": torch.tensor(k % 3), "option_id": torch.tensor(oid),
                        "option_start": td["abstract"].clone(), "option_start_predicates": td["predicates"].clone(),
                        "option_goal": torch.full_like(goal, -1) if oid == -1 else goal,
                        "epsilon": torch.tensor(0.5 ** k, dtype=torch.float32), "option_eval": torch.tensor(k % 2 == 1),
@@ -386,7 +386,7 @@ def fused_calls(monkeypatch):
 
 
 def assert_reset_defaults(root, where):
-    assert int(root["option_id"]) == NO_OPTION and int(root["option"]) == 0, where
+    assert int(root["option_id"]) == NO_OPTION and int(root["head"]) == 0, where
     assert int(root["option_steps"]) == 0 and float(root["option_return"]) == 0.0, where
     assert float(root["epsilon"]) == 1.0 and not bool(root["option_eval"]), where
     assert torch.equal(root["option_start"], root["abstract"]), where
@@ -419,7 +419,7 @@ def test_option_keys_match_generic_path_count_and_reset(fused_calls):
             assert int(nxt["option_steps"]) == 0 and float(nxt["option_return"]) == 0.0, where
             assert torch.equal(nxt["option_start"], nxt["abstract"]), where
             assert torch.equal(nxt["option_start_predicates"], nxt["predicates"]), where
-        for key in ("option", "option_id", "option_goal", "epsilon", "option_eval"):
+        for key in ("head", "option_id", "option_goal", "epsilon", "option_eval"):
             assert torch.equal(nxt[key], t[key]), (where, key)
     # the rollout covered: counting, rewards summed over an option, NO_OPTION steps, truncations
     assert max(int(t["next", "option_steps"]) for t in new) >= 5
@@ -441,7 +441,7 @@ def test_option_keys_match_generic_path_count_and_reset(fused_calls):
 @pytest.mark.parametrize("case", ["none", "some", "some_running", "malformed"])
 def test_root_without_option_keys_uses_the_reset_defaults(case, fused_calls):
     drop = {"none": OPTION_KEYS, "some": ("option_id", "option_start", "option_goal", "epsilon"),
-            "some_running": ("option", "option_start", "option_steps", "option_return", "option_eval"),
+            "some_running": ("head", "option_start", "option_steps", "option_return", "option_eval"),
             "malformed": ()}[case]
     actions = actions_for("montezuma", 20, seed=7)
     envs = [make_atari_env("montezuma", seed=4), reference_env("montezuma", seed=4)]

@@ -106,7 +106,7 @@ def _replay(seed=0):
     done[[9, 25]] = True
     batch = TensorDict(
         observation=torch.randint(0, 2, (n, *OBS), generator=g, dtype=torch.uint8),
-        action=torch.randint(0, 4, (n,), generator=g), option=torch.randint(0, 3, (n,), generator=g),
+        action=torch.randint(0, 4, (n,), generator=g), head=torch.randint(0, 3, (n,), generator=g),
         next=TensorDict(observation=torch.randint(0, 2, (n, *OBS), generator=g, dtype=torch.uint8),
                         reward=torch.rand(n, 1, generator=g), done=done, terminated=done.clone(),
                         option_reward=torch.rand(n, 1, generator=g), option_done=torch.rand(n, 1, generator=g) < 0.2,
@@ -126,7 +126,7 @@ def test_replay_draw_matches_rb_sample():
     fast, slow = _both(draws)
     _equal(fast, slow)
     rb = _replay()
-    assert torch.equal(rb.column("option"), rb.storage[: len(rb)].get("option"))
+    assert torch.equal(rb.column("head"), rb.storage[: len(rb)].get("head"))
 
 
 def _policy():
@@ -139,7 +139,7 @@ def _policy():
 def _obs(shape=(5,), seed=0):
     g = torch.Generator().manual_seed(seed)
     return TensorDict(observation=torch.randint(0, 2, (*shape, *OBS), generator=g, dtype=torch.uint8),
-                      option=torch.randint(0, 3, shape, generator=g), epsilon=torch.full(shape, 0.5),
+                      head=torch.randint(0, 3, shape, generator=g), epsilon=torch.full(shape, 0.5),
                       batch_size=shape)
 
 

@@ -77,7 +77,7 @@ def _heads(agent):
             lm.value_network_params["module", "head_bias"])
 
 
-STEP = TensorDict({"option": torch.zeros(1, dtype=torch.int64)}, [1])  # what the allocator reads
+STEP = TensorDict({"head": torch.zeros(1, dtype=torch.int64)}, [1])  # what the allocator reads
 
 
 def _key_pickups(agent, train_first=lambda o: None):

@@ -46,7 +46,7 @@ class OneRoom:
 def run_episode(env, policy, option, epsilon):
     obs, steps = env.reset(), []
     for t in range(STEP_CAP):
-        td = TensorDict(observation=obs, option=torch.tensor(option), epsilon=torch.tensor(epsilon))
+        td = TensorDict(observation=obs, head=torch.tensor(option), epsilon=torch.tensor(epsilon))
         action = int(policy(td)["action"])
         next_obs, reward, done = env.step(action)
         steps.append((obs, action, next_obs, reward, done, t + 1 == STEP_CAP and not done))
@@ -66,7 +66,7 @@ def to_transitions(steps, option):
     n = len(steps)
     return TensorDict(
         observation=torch.stack([s[0] for s in steps]),
-        option=torch.full((n,), option, dtype=torch.long),
+        head=torch.full((n,), option, dtype=torch.long),
         action=torch.tensor([s[1] for s in steps]),
         mc_return=torch.tensor(returns, dtype=torch.float32).unsqueeze(-1),
         next=TensorDict(

@@ -32,7 +32,7 @@ def _batch(n, heads, seed):
     obs = torch.randint(0, 2, (n, *OBS), generator=g, dtype=torch.uint8)
     nxt = torch.randint(0, 2, (n, *OBS), generator=g, dtype=torch.uint8)
     return TensorDict(
-        observation=obs, option=torch.randint(0, heads, (n,), generator=g), action=torch.randint(0, 4, (n,), generator=g),
+        observation=obs, head=torch.randint(0, heads, (n,), generator=g), action=torch.randint(0, 4, (n,), generator=g),
         mc_return=torch.rand(n, 1, generator=g),
         next=TensorDict(observation=nxt, option_reward=torch.rand(n, 1, generator=g),
                         option_done=torch.rand(n, 1, generator=g) < 0.2, batch_size=[n]),
@@ -101,7 +101,7 @@ def test_direct_policy_path_matches_the_sequential_path():
         for i in range(10):
             g = torch.Generator().manual_seed(i)
             td = TensorDict(observation=torch.randint(0, 2, (*shape, *OBS), generator=g, dtype=torch.uint8),
-                            option=torch.randint(0, 3, shape, generator=g), epsilon=torch.full(shape, 0.5),
+                            head=torch.randint(0, 3, shape, generator=g), epsilon=torch.full(shape, 0.5),
                             batch_size=shape)
             a, b = fast(td.clone()), TensorDictSequential.forward(slow, td.clone())
             assert set(a.keys()) == set(b.keys()) >= {"action", "action_value", "chosen_action_value"}
@@ -111,10 +111,10 @@ def test_direct_policy_path_matches_the_sequential_path():
 
 def test_policy_still_rejects_bad_input():
     policy = make_policy(_q(), Categorical(4))
-    td = TensorDict(observation=torch.zeros(OBS, dtype=torch.uint8), option=torch.tensor(5), epsilon=torch.tensor(0.1))
+    td = TensorDict(observation=torch.zeros(OBS, dtype=torch.uint8), head=torch.tensor(5), epsilon=torch.tensor(0.1))
     with pytest.raises(IndexError, match="option index out of range"):
         policy(td)
-    td["option"], td["epsilon"] = torch.tensor(0), torch.tensor(1.5)
+    td["head"], td["epsilon"] = torch.tensor(0), torch.tensor(1.5)
     with pytest.raises(ValueError, match=r"epsilon must lie in \[0, 1\]"):
         policy(td)
 

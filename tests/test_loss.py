@@ -16,7 +16,7 @@ ONLINE_W = [[[1, 0], [0, 1]], [[0.5, 2], [1, -1]], [[-1, 1], [2, 0.5]]]
 ONLINE_B = [[0, 0], [0.1, -0.2], [0, 0.3]]
 TARGET_W = [[[0.5, 1], [1, 0]], [[1, 1], [0, 3]], [[0, 0], [1, 1]]]
 TARGET_B = [[0.2, 0], [0, 0.5], [1, 1]]
-# (obs, option, action, next_obs, option_reward, option_done, option_truncated, mc_return)
+# (obs, head, action, next_obs, option_reward, option_done, option_truncated, mc_return)
 BATCH = [
     ((1, 0), 1, 0, (0, 1), 0.0, False, False, 0.5),
     ((0, 1), 2, 1, (1, 1), 1.0, True, False, 1.0),  # terminal: no bootstrap
@@ -73,7 +73,7 @@ def make_batch():
     col = lambda j, dtype: torch.tensor([row[j] for row in BATCH], dtype=dtype)
     n = len(BATCH)
     return TensorDict(
-        observation=col(0, torch.float32), option=col(1, torch.long), action=col(2, torch.long),
+        observation=col(0, torch.float32), head=col(1, torch.long), action=col(2, torch.long),
         mc_return=col(7, torch.float32).unsqueeze(-1),
         next=TensorDict(
             observation=col(3, torch.float32),
@@ -211,7 +211,7 @@ def four_rooms_rollout(steps=40, seed=0):
     finally:
         env.close()
     assert td["next", "done"][-1].all()  # Reward2GoTransform needs whole episodes
-    td["option"] = torch.zeros(td.shape, dtype=torch.long)  # daqn's planner writes it; one head here
+    td["head"] = torch.zeros(td.shape, dtype=torch.long)  # daqn's planner writes it; one head here
     return td
 
 
@@ -256,18 +256,18 @@ def test_a_sample_without_option_or_mc_return_names_them_and_how_to_make_them():
     rollout = four_rooms_rollout(steps=8)
     q = make_q_module(GridMLP(tuple(rollout["observation"].shape[1:]), hidden=(8,)), num_actions=4, capacity=2)
     loss = DDQNMMCLoss(q)
-    for drop, expected in (("mc_return", "Reward2GoTransform"), ("option", "planner")):
+    for drop, expected in (("mc_return", "Reward2GoTransform"), ("head", "planner")):
         td = rollout.clone()
         td["mc_return"] = torch.zeros(td.shape)
         del td[drop]
         with pytest.raises(KeyError, match=expected) as err:
             loss(td)
         assert isinstance(err.value, MissingKeysError) and repr(drop) in str(err.value).splitlines()[0]
-    td = rollout.exclude("option")  # both missing: both named
+    td = rollout.exclude("head")  # both missing: both named
     with pytest.raises(KeyError) as err:
         loss(td)
     first = str(err.value).splitlines()[0]
-    assert "'option'" in first and "'mc_return'" in first
+    assert "'head'" in first and "'mc_return'" in first
     td = rollout.clone()
     td["mc_return"] = torch.zeros(td.shape)
     del td["next", "observation"]

@@ -20,7 +20,7 @@ def run_option(env, oracle, goal, max_steps=60):
     start = td["abstract"].clone()
     n = start.shape[-1]
     for step in range(1, max_steps + 1):
-        td.set("option", torch.tensor(1))
+        td.set("head", torch.tensor(1))
         td.set("option_start", start)
         td.set("option_goal", torch.tensor(goal, dtype=torch.int64).reshape(n))
         td.set("option_steps", torch.tensor(step - 1))

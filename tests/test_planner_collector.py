@@ -47,14 +47,14 @@ def test_single_env_batches_keys_and_total_frames():
     assert len(batches) == 5 and sum(b.numel() for b in batches) == 200
     b = batches[0]
     assert b.batch_size == torch.Size([40])
-    assert b["option"].dtype == torch.int64 and b["option"].shape == (40,)
+    assert b["head"].dtype == torch.int64 and b["head"].shape == (40,)
     assert b["option_start"].shape == (40, 4) and b["option_goal"].dtype == torch.int64
     assert b["option_steps"].dtype == torch.int64
     assert b["epsilon"].dtype == torch.float32 and b["option_eval"].dtype == torch.bool
     assert ("next", "option_done") in b.keys(include_nested=True) and "action" in b.keys()
     for batch in batches:
         check_option_bookkeeping(batch)
-    explore = batch["option"] == 0
+    explore = batch["head"] == 0
     assert torch.all(batch["option_goal"][explore] == -1) and torch.all(batch["epsilon"][explore] == 1.0)
     assert planner.option_runs == collector.option_runs > 0
     assert planner.stats()["l1_states"] >= 2
@@ -72,7 +72,7 @@ def test_batched_env_shape_and_learning_reaches_goal():
     assert collector.episodes == len(rewards) > 0
     assert set(planner.model.state_attrs) == reachable_states()
     assert max(rewards) == 1.0  # went back for the key, unlocked the door, reached the goal
-    heads = batch["option"][batch["option"] > 0]
+    heads = batch["head"][batch["head"] > 0]
     assert torch.all(heads <= planner.model.num_options)
 
 
@@ -90,11 +90,11 @@ def test_evaluation_collector_uses_known_options():
     ev = PlannerCollector(chain((2,)), ScriptedPolicy(1, use_epsilon=False),
                           planner, frames_per_batch=40, total_frames=40, evaluate=True)
     batch = next(iter(ev))
-    ran = batch["option"] > 0
+    ran = batch["head"] > 0
     assert ran.any()
     assert torch.all(batch["option_eval"][ran]) and torch.allclose(
         batch["epsilon"][ran], torch.tensor(planner.min_epsilon))
-    for head in batch["option"][ran].unique().tolist():
+    for head in batch["head"][ran].unique().tolist():
         assert planner.model.tries[head - 1] >= planner.vi.m
 
 

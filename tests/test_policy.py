@@ -23,7 +23,7 @@ def batch(epsilon, seed=0):
     g = torch.Generator().manual_seed(seed)
     return TensorDict(
         observation=torch.randint(0, 2, (n, 6, 3, 3), generator=g, dtype=torch.uint8),
-        option=torch.arange(n) % 3,
+        head=torch.arange(n) % 3,
         epsilon=torch.tensor(epsilon, dtype=torch.float32),
         batch_size=[n],
     )
@@ -35,7 +35,7 @@ def test_epsilon_zero_is_greedy_on_the_selected_head():
     assert td["action"].dtype == torch.int64 and td["action"].shape == (64,)
     assert (td["action"] == td["action_value"].argmax(-1)).all()
     # a different option gives different Q values for the same observation
-    td2 = policy(batch([0.0] * 64).set("option", torch.zeros(64, dtype=torch.long)))
+    td2 = policy(batch([0.0] * 64).set("head", torch.zeros(64, dtype=torch.long)))
     assert not torch.allclose(td["action_value"], td2["action_value"])
 
 
@@ -92,6 +92,6 @@ def test_bad_inputs_raise_clear_errors():
 
 def test_evaluation_caps_option_epsilons_but_keeps_explore_runs_random():
     from daqn.agents.skills import EvalEpsilon
-    td = TensorDict({"epsilon": torch.tensor([1.0, 1.0, 0.5, 0.005]), "option": torch.tensor([0, 3, 1, 2])}, [4])
+    td = TensorDict({"epsilon": torch.tensor([1.0, 1.0, 0.5, 0.005]), "head": torch.tensor([0, 3, 1, 2])}, [4])
     out = EvalEpsilon(0.01)(td)["epsilon"]
     assert out.tolist() == pytest.approx([1.0, 0.01, 0.01, 0.005])

@@ -103,9 +103,9 @@ def test_head_count_survives_state_dict_roundtrip():
 
 def test_make_q_module_reads_observation_and_option():
     q = make_q_module(GridMLP((6, 4, 4)), num_actions=5, capacity=3)
-    assert q.in_keys == ["observation", "option"] and q.out_keys == ["action_value"]
+    assert q.in_keys == ["observation", "head"] and q.out_keys == ["action_value"]
     assert q.module.num_heads == 1 and q.module.capacity == 3
-    td = q(TensorDict(observation=grid_obs(4), option=torch.zeros(4, dtype=torch.long), batch_size=[4]))
+    td = q(TensorDict(observation=grid_obs(4), head=torch.zeros(4, dtype=torch.long), batch_size=[4]))
     assert td["action_value"].shape == (4, 5)
     with pytest.raises(ValueError, match="feature_dim"):
         make_q_module(torch.nn.Flatten(), num_actions=5)

@@ -37,7 +37,7 @@ def batch_of(rows):
     cols = list(zip(*rows))
     n = len(rows)
     return TensorDict({
-        "option": torch.tensor(cols[0]),
+        "head": torch.tensor(cols[0]),
         "l1_state": torch.tensor(cols[1]),
         "run_end": {"l1_state": torch.tensor(cols[3])},
         "run_steps_left": torch.tensor(cols[4]),
@@ -59,7 +59,7 @@ def test_every_relabelled_row_follows_the_goal_rule():
     relabel = OptionRelabeler(model, num_heads=lambda: 3, fraction=1.0, gamma=GAMMA, seed=0)
     out = relabel(batch)
     assert relabel.relabelled == len(rows)
-    heads = out["option"].tolist()
+    heads = out["head"].tolist()
     assert set(heads) == {1, 2}  # both options apply at state 0; the explore head is never a target
     for (head0, s, nxt, end, left, _, _), head, r, mc in zip(
             rows, heads, out["next", "option_reward"].view(-1).tolist(), out["mc_return"].view(-1).tolist()):
@@ -73,7 +73,7 @@ def test_unknown_states_missing_heads_and_fraction_zero_leave_rows_alone():
     rows = [(0, -1, -1, -1, 0, 0.0, 0.0), (0, 1, 1, 1, 4, 0.0, 0.0), (2, 0, 1, 1, 0, 0.0, 0.0)]
     # state 1 has no applicable option; with 2 heads only option 0 (head 1) may be chosen
     out = OptionRelabeler(model, num_heads=lambda: 2, fraction=1.0, gamma=GAMMA, seed=0)(batch_of(rows))
-    assert out["option"].tolist() == [0, 0, 1]
+    assert out["head"].tolist() == [0, 0, 1]
     assert out["next", "option_reward"].view(-1).tolist() == [0.0, 0.0, 1.0]
     assert out["mc_return"].view(-1).tolist() == [0.0, 0.0, 1.0]
     before = batch_of(rows)

@@ -80,7 +80,7 @@ def make_streams(num_envs, T, fs, seed, p_done=0.08, p_opt_done=0.12, p_opt_trun
         }
         td["next"]["reward"] = td["next"]["reward"].float()
         if with_options:
-            td["option"] = torch.tensor([s["option"] for s in steps[env]])
+            td["head"] = torch.tensor([s["option"] for s in steps[env]])
             for key in ("option_reward", "option_done", "option_truncated"):
                 td["next"][key] = torch.tensor([[s[key]] for s in steps[env]])
             td["next"]["option_reward"] = td["next"]["option_reward"].float()
@@ -138,7 +138,7 @@ def test_two_interleaved_envs_stacks_next_frames_and_returns_exact(stacked_input
     for _ in range(8):
         sample = rb.sample()
         assert sample["observation"].shape == (256, fs, *SHAPE)
-        assert sample["option"].dtype == torch.int64
+        assert sample["head"].dtype == torch.int64
         seen |= check_sample(sample, ref, fs)
     assert len(seen) > 0.9 * len(ref)
     # episode starts really are padded by repeating the first frame
@@ -162,7 +162,7 @@ def _hand_batch():
     return TensorDict({
         "observation": torch.stack([frame(0, t) for t in range(T)]),
         "action": torch.arange(T),
-        "option": torch.tensor([1, 1, 1, 2, 2]),
+        "head": torch.tensor([1, 1, 1, 2, 2]),
         "next": {
             "observation": torch.stack([frame(0, t + 1) for t in range(T)]),
             "option_reward": torch.tensor([[1.0], [0.0], [2.0], [0.0], [1.0]]),
@@ -189,7 +189,7 @@ def test_mc_return_matches_hand_computation_with_truncated_option():
     # option 1 (t=0..2, ends option_done): 1 + .5*(0 + .5*2) = 1.5, 0 + .5*2 = 1, 2
     # option 2 (t=3..4, truncated: the sum simply stops): 0 + .5*1 = .5, 1
     assert got == {0: 1.5, 1: 1.0, 2: 2.0, 3: 0.5, 4: 1.0}
-    assert sorted(rb.options_present().tolist()) == [1, 2]
+    assert sorted(rb.heads_present().tolist()) == [1, 2]
     assert discounted_returns([1.0, 0.0, 2.0], 0.5) == [1.5, 1.0, 2.0]
 
 
@@ -220,7 +220,7 @@ def test_extra_keys_round_trip_and_steps_left_count_down_each_option_run():
     again.load_state_dict(rb.state_dict())  # the same keys as lists (Hydra, checkpoints) are the same columns
     assert rows(again) == expected
     with pytest.raises(ValueError, match="clash"):
-        OptionReplayBuffer(capacity=10, obs_shape=SHAPE, extra_keys=("option",))
+        OptionReplayBuffer(capacity=10, obs_shape=SHAPE, extra_keys=("head",))
     with pytest.raises(ValueError, match="needs"):
         OptionReplayBuffer(capacity=10, obs_shape=SHAPE, extra_keys=(("run_end", "l1_state"),))
     with pytest.raises(ValueError, match="must be integer"):
@@ -233,14 +233,14 @@ def test_uniform_draws_follow_the_options_share_of_transitions():
     option[::40] = 3  # 10 rare transitions: 2.5% of the buffer, so of the draws (the paper's replay)
     rb = OptionReplayBuffer(capacity=T, obs_shape=SHAPE, batch_size=2000, seed=0)
     rb.extend(_stream_of_one_step_options(T, option))
-    assert 0.01 < (rb.sample()["option"] == 3).float().mean().item() < 0.04
+    assert 0.01 < (rb.sample()["head"] == 3).float().mean().item() < 0.04
 
 
 def _stream_of_one_step_options(T, option):
     return TensorDict({
         "observation": torch.stack([frame(0, t) for t in range(T)]),
         "action": torch.zeros(T, dtype=torch.int64),
-        "option": option,
+        "head": option,
         "next": {
             "observation": torch.stack([frame(0, t + 1) for t in range(T)]),
             "option_reward": torch.zeros(T, 1),
@@ -324,7 +324,7 @@ def test_baseline_env_reward_episode_returns_without_option_key():
     assert len(rb) == len(ref)
     sample = rb.sample()
     check_sample(sample, ref, 4)
-    assert (sample["option"] == 0).all()
+    assert (sample["head"] == 0).all()
     assert torch.equal(sample["next", "option_done"], sample["next", "terminated"])
 
 
@@ -347,6 +347,26 @@ def test_state_dict_roundtrip_continues_streams_and_pending():
     c = OptionReplayBuffer(capacity=301, obs_shape=SHAPE, frame_stack=4, num_envs=2)
     with pytest.raises(ValueError, match="capacity"):
         c.load_state_dict(a.state_dict())
+
+
+def test_a_checkpoint_with_the_old_option_column_loads_as_head():
+    """Before 2026-12-18 the head column was stored as "option": such a replay state still loads."""
+    batch, steps = make_streams(2, 60, 4, seed=5)
+    a = OptionReplayBuffer(capacity=300, obs_shape=SHAPE, frame_stack=4, num_envs=2, seed=4)
+    a.extend(batch[:, :30])
+    state = a.state_dict()
+    storage = state["transitions"]["_storage"]
+    old_rows = TensorDict().load_state_dict(storage["_storage"], strict=False).rename_key_("head", "option").state_dict()
+    old = {**state, "transitions": {**state["transitions"], "_storage": {**storage, "_storage": old_rows}},
+           "pending": [[{("option" if k == "head" else k): v for k, v in c.items()} for c in chunks]
+                       for chunks in state["pending"]]}
+    assert "head" not in old_rows and any("option" in c for chunks in old["pending"] for c in chunks)
+    b = OptionReplayBuffer(capacity=300, obs_shape=SHAPE, frame_stack=4, num_envs=2, seed=99)
+    b.load_state_dict(old)
+    for rb in (a, b):
+        rb.extend(batch[:, 30:])  # the pending runs commit with their heads
+    assert torch.equal(a.column("head"), b.column("head"))
+    check_sample(b.sample(64), reference(steps, 0.99), 4)
 
 
 def test_bad_input_errors_name_the_problem():

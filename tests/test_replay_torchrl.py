@@ -129,5 +129,5 @@ def test_the_agent_trains_in_a_plain_torchrl_loop():
     assert len(agent.replay) + agent.replay.num_pending == 1500  # every step stored once
     assert agent.recorder.option_runs == agent.planner.option_runs > 0 and agent.stats()["l1_options"] >= 2
     assert len(losses) >= 10 and all(map(torch.isfinite, map(torch.tensor, losses)))
-    heads = agent.replay.options_present().tolist()
+    heads = agent.replay.heads_present().tolist()
     assert len(heads) >= 2 and max(heads) < agent.qnet.num_heads  # discovered options' heads are trained

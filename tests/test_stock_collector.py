@@ -112,7 +112,7 @@ def test_stock_collector_runs_the_planner_and_caps_options():
     assert capped.any() and torch.all(batch["next", "option_steps"][capped] == CAP)
     assert (batch["option_id"] != NO_OPTION).all() and (batch["option_id"] >= 0).any()  # discovered ones ran
     discovered = batch["option_id"] >= 0
-    assert torch.equal(batch["option"][discovered], batch["option_id"][discovered] + 1)
+    assert torch.equal(batch["head"][discovered], batch["option_id"][discovered] + 1)
     # option_return sums the env reward over the option, this step included
     reward = batch["next", "reward"].squeeze(-1).double()
     expected, acc = [], 0.0

@@ -33,7 +33,7 @@ def run_loop(*overrides, batches=15):
 def check_rows(agent, out, replaced):
     model, gamma = agent.planner.model, agent.replay.gamma
     for i in range(replaced):
-        head = int(out["option"][i])
+        head = int(out["head"][i])
         s, e = int(out["l1_state"][i]), int(out["run_end", "l1_state"][i])
         assert head >= 1 and model.goal_of(s, head - 1) == model.state_attrs[e]
         last = int(out["next", "l1_state"][i]) == e
@@ -70,7 +70,7 @@ def test_draws_are_balanced_over_the_options_not_over_rows(agent):
     assert len(rows_per_option) >= 2
     drawn = Counter()
     for _ in range(20):
-        drawn.update(success.sample(200)["option"].tolist())
+        drawn.update(success.sample(200)["head"].tolist())
     heads = {o + 1 for o in rows_per_option}
     assert set(drawn) == heads
     groups = Counter(o + 1 for o, _, _, _ in success._groups)  # an option is drawn per start state it has
@@ -116,7 +116,7 @@ def test_the_uniform_rows_go_through_then_and_the_successful_rows_keep_their_opt
 
     def then(rows):
         seen.append(rows.shape[0])
-        rows.get("option").fill_(0)  # in place: must reach the batch
+        rows.get("head").fill_(0)  # in place: must reach the batch
         return rows
 
     success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
@@ -124,5 +124,5 @@ def test_the_uniform_rows_go_through_then_and_the_successful_rows_keep_their_opt
     out = success.sample(32)
     n = success.drawn
     assert 0 < n <= 8 and seen == [32 - n]
-    assert (out["option"][n:] == 0).all()
+    assert (out["head"][n:] == 0).all()
     check_rows(agent, out, n)

@@ -9,7 +9,7 @@ their ``("next", ...)`` values, which ``step_mdp`` carries to the next root:
 =========================== ======================= ============================================
 key                         default at reset        ``("next", key)`` while an option runs
 =========================== ======================= ============================================
-``option``                  0 (explore head)        carried (the L0 head index)
+``head``                    0 (explore head)        carried (the L0 Q-head index)
 ``option_id``               ``NO_OPTION`` (-2)      carried (planner option id, EXPLORE = -1)
 ``option_start``            the reset ``abstract``  carried (int64 ``[N]``)
 ``option_start_predicates`` the reset predicates    carried (bool ``[M]``)
@@ -58,7 +58,7 @@ __all__ = ["NO_OPTION", "OPTION_KEYS", "OptionKeysTransform"]
 #: ``option_id`` when no planner option runs (the planner's explore runs are EXPLORE = -1)
 NO_OPTION = -2
 #: the keys this transform declares
-OPTION_KEYS = ("option", "option_id", "option_start", "option_start_predicates", "option_goal", "epsilon",
+OPTION_KEYS = ("head", "option_id", "option_start", "option_start_predicates", "option_goal", "epsilon",
                "option_eval", "option_steps", "option_return")
 
 
@@ -90,7 +90,7 @@ class OptionKeysTransform(Transform):
     def _specs(self, batch: torch.Size, device) -> dict:
         n, m = (self.num_attributes,), (self.num_predicates,)
         return {
-            "option": Unbounded(batch, dtype=torch.int64, device=device),
+            "head": Unbounded(batch, dtype=torch.int64, device=device),
             "option_id": Unbounded(batch, dtype=torch.int64, device=device),
             "option_start": Unbounded(batch + n, dtype=torch.int64, device=device),
             "option_start_predicates": Binary(n=self.num_predicates, shape=batch + m, dtype=torch.bool,
@@ -127,7 +127,7 @@ class OptionKeysTransform(Transform):
             raise KeyError(f"OptionKeysTransform: {self.abstract_key!r} / {self.predicates_key!r} missing "
                            f"from the reset output; append an AbstractStateTransform before it")
         tensordict_reset.update({
-            "option": torch.zeros(shape, dtype=torch.int64, device=dev),
+            "head": torch.zeros(shape, dtype=torch.int64, device=dev),
             "option_id": torch.full(shape, NO_OPTION, dtype=torch.int64, device=dev),
             "option_start": abstract.clone(),
             "option_start_predicates": preds.clone(),

@@ -23,10 +23,10 @@ from daqn.agents.qnet import make_q_module
 
 
 class AnnealedEpsilon(TensorDictModuleBase):
-    """Writes ``option`` = 0 and a linearly annealed ``epsilon`` for the single-head baselines."""
+    """Writes ``head`` = 0 and a linearly annealed ``epsilon`` for the single-head baselines."""
 
     in_keys: list = []
-    out_keys = ["option", "epsilon"]
+    out_keys = ["head", "epsilon"]
 
     def __init__(self, start: float = 1.0, end: float = 0.01, frames: int = 1_000_000):
         super().__init__()
@@ -46,7 +46,7 @@ class AnnealedEpsilon(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         shape = tensordict.batch_size
-        tensordict.set("option", torch.zeros(shape, dtype=torch.int64, device=tensordict.device))
+        tensordict.set("head", torch.zeros(shape, dtype=torch.int64, device=tensordict.device))
         tensordict.set("epsilon", torch.full(shape, self.value, dtype=torch.float32, device=tensordict.device))
         return tensordict
 
@@ -86,7 +86,7 @@ class DDQNAgent:
         self.schedule = AnnealedEpsilon(epsilon_start, epsilon_end, epsilon_frames)
         self.eval_epsilon = eval_epsilon
         greedy = DevicePolicy(make_policy(q, action_spec(env)), self.device,
-                              in_keys=["observation", "option", "epsilon"], out_keys=["action"])
+                              in_keys=["observation", "head", "epsilon"], out_keys=["action"])
         self.policy = TensorDictSequential(self.schedule, greedy)
         self.replay = make_replay(env, replay, learner, self.device, seed)
         self.learner = make_learner(q, learner, optim)

@@ -22,7 +22,7 @@ On data from a stock TorchRL buffer (keys as in :class:`DDQNMMCLoss`'s docstring
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
     from torchrl.envs.transforms import Reward2GoTransform
 
-    rollout["option"] = torch.zeros(rollout.shape, dtype=torch.long)  # one head; daqn's planner writes it
+    rollout["head"] = torch.zeros(rollout.shape, dtype=torch.long)  # one head; daqn's planner writes it
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=32, transform=Reward2GoTransform(
         gamma=0.99, in_keys=[("next", "reward")], out_keys=["mc_return"], done_key="done"))
     rb.extend(rollout)  # whole episodes: the return-to-go is computed when they are written
@@ -50,9 +50,8 @@ LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 #: how to produce each key the loss reads, by its ``_AcceptedKeys`` field
 _KEY_HINTS = {
     "action": "the int64 index of the action taken (categorical action spec)",
-    "option": ("the int64 Q-head index of the transition, written by daqn's planner (PlannerCollector) "
-               "at collection time; for data without options (one head) write "
-               "td['option'] = torch.zeros(td.shape, dtype=torch.long)"),
+    "head": ("the int64 Q-head index of the transition, written by daqn's planner (PlannerPolicy) "
+             "at collection time; for data without options (one head) write td['head'] = torch.zeros(td.shape, dtype=torch.long)"),
     "reward": ("written by daqn's OptionSignalTransform (make_env installs it) for the default "
                "('next', 'option_reward'); on the env reward use "
                "loss.set_keys(reward=('next', 'reward'), terminated=('next', 'terminated'))"),
@@ -76,7 +75,7 @@ class DDQNMMCLoss(LossModule):
     """Double DQN + Mixed Monte-Carlo loss for a multi-head (option-conditioned) Q module.
 
     Args:
-        value_network: TensorDictModule reading ``observation`` and ``option`` and writing
+        value_network: TensorDictModule reading ``observation`` and ``head`` and writing
             ``action_value`` ``[..., A]`` (see :func:`daqn.agents.qnet.make_q_module`).
         gamma: discount factor.
         beta: weight of the Monte-Carlo return in the mixed target (0 = pure Double DQN).
@@ -87,7 +86,7 @@ class DDQNMMCLoss(LossModule):
             otherwise use the max of the target net.
         action_gap: advantage-learning weight alpha in [0, 1) (0 = the plain Bellman target).
 
-    The input tensordict needs ``observation``, ``option``, ``action`` (int64 index),
+    The input tensordict needs ``observation``, ``head``, ``action`` (int64 index),
     ``mc_return`` and the ``"next"`` entries (observation, reward, terminated); shapes
     ``[B]`` or ``[B, 1]`` are both accepted for the scalars. The output holds ``loss`` (mean over
     the batch) and ``q_mean``; ``td_error`` (``|Q(s,a) - y_mix|``, shape ``[B]``) is written into
@@ -108,7 +107,7 @@ class DDQNMMCLoss(LossModule):
         Attributes:
             action_value: Q values written by the value network. Defaults to ``"action_value"``.
             action: int64 action index. Defaults to ``"action"``.
-            option: int64 head index of the transition. Defaults to ``"option"``.
+            head: int64 Q-head index of the transition. Defaults to ``"head"``.
             reward: reward of the transition. Defaults to ``("next", "option_reward")``.
             terminated: terminal flag that masks bootstrapping. Defaults to ``("next", "option_done")``.
             mc_return: discounted Monte-Carlo return from s. Defaults to ``"mc_return"``.
@@ -117,7 +116,7 @@ class DDQNMMCLoss(LossModule):
 
         action_value: NestedKey = "action_value"
         action: NestedKey = "action"
-        option: NestedKey = "option"
+        head: NestedKey = "head"
         reward: NestedKey = ("next", "option_reward")
         terminated: NestedKey = ("next", "option_done")
         mc_return: NestedKey = "mc_return"
@@ -203,8 +202,8 @@ class DDQNMMCLoss(LossModule):
             net_keys = list(self.value_network.in_keys)
             self._in_keys = list(
                 dict.fromkeys(
-                    [keys.action, keys.option, keys.reward, keys.terminated, keys.mc_return, *net_keys]
-                    + [("next", k) if isinstance(k, str) else ("next", *k) for k in net_keys if k != keys.option]
+                    [keys.action, keys.head, keys.reward, keys.terminated, keys.mc_return, *net_keys]
+                    + [("next", k) if isinstance(k, str) else ("next", *k) for k in net_keys if k != keys.head]
                 )
             )
         return self._in_keys
@@ -255,8 +254,8 @@ class DDQNMMCLoss(LossModule):
         action = self._get(tensordict, keys.action, batch_shape)
         if action.is_floating_point() or action.dtype == torch.bool:
             raise TypeError(f"DDQNMMCLoss: action must be an int64 index, got {action.dtype}")
-        option = tensordict.get(keys.option, None)
-        if option is None:
+        head = tensordict.get(keys.head, None)
+        if head is None:
             raise self._missing_keys_error(tensordict)
         reward = self._get(tensordict, keys.reward, batch_shape).float()
         terminated = self._get(tensordict, keys.terminated, batch_shape).bool()
@@ -269,9 +268,9 @@ class DDQNMMCLoss(LossModule):
         current = tensordict.select(*net_keys, strict=False)
         next_in = next_td.select(*net_keys, strict=False).clone(False)
         if any(current.get(k, None) is None for k in net_keys) or any(
-                next_in.get(k, None) is None for k in net_keys if k != keys.option):
+                next_in.get(k, None) is None for k in net_keys if k != keys.head):
             raise self._missing_keys_error(tensordict)
-        next_in.set(keys.option, option)
+        next_in.set(keys.head, head)
         batch_size = current.numel()
         # Q(s, .) for the loss and, detached, Q(s', .) for the Double DQN argmax
         both = torch.cat([current.reshape(-1), next_in.reshape(-1)], 0)

@@ -160,7 +160,7 @@ def make_policy(
 ) -> OptionGreedyPolicy:
     """Q module -> greedy action (``QValueModule``) -> per-sample epsilon-greedy.
 
-    Reads ``observation``, ``option``, ``epsilon``; writes ``action_value``, ``action`` (int64
+    Reads ``observation``, ``head``, ``epsilon``; writes ``action_value``, ``action`` (int64
     index) and ``chosen_action_value``.
 
     Example:

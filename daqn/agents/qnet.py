@@ -3,7 +3,7 @@
 The paper ("Low Level Learner") shares every layer except the last fully connected one between
 the option policies, so the behaviour of one option is fully given by its head. The heads live in
 stacked parameter tensors (``capacity x A x F`` weights, ``capacity x A`` biases) and are gathered
-per sample by the integer ``option`` key, so one forward pass serves a batch with mixed options and
+per sample by the integer ``head`` key, so one forward pass serves a batch with mixed options and
 a batch of option ``k`` only sends gradient to head ``k`` and the trunk.
 """
 from __future__ import annotations
@@ -110,7 +110,7 @@ class GridMLP(nn.Module):
 
 
 class MultiHeadQNet(nn.Module):
-    """Shared trunk plus one linear Q head per option, selected per sample by ``option``.
+    """Shared trunk plus one linear Q head per option, selected per sample by ``head``.
 
     All ``capacity`` heads are allocated (and initialised like ``nn.Linear``) up front so the
     parameter shapes never change (optimizer state and target copies stay valid); ``num_heads``
@@ -212,12 +212,12 @@ def make_q_module(
     capacity: int = 300,
     feature_dim: int | None = None,
     observation_key="observation",
-    option_key="option",
+    head_key="head",
     out_key="action_value",
 ) -> TensorDictModule:
     """Wrap a :class:`MultiHeadQNet` over ``trunk`` as a TensorDictModule.
 
-    Reads ``observation`` and ``option``, writes ``action_value``. ``feature_dim`` defaults to the
+    Reads ``observation`` and ``head`` (the Q-head index), writes ``action_value``. ``feature_dim`` defaults to the
     trunk's ``feature_dim`` attribute. The net itself is at ``module.module``.
 
     Example:
@@ -230,7 +230,7 @@ def make_q_module(
                 f"make_q_module: {type(trunk).__name__} has no feature_dim attribute; pass feature_dim"
             )
     net = MultiHeadQNet(trunk, feature_dim, num_actions, capacity)
-    return TensorDictModule(net, in_keys=[observation_key, option_key], out_keys=[out_key])
+    return TensorDictModule(net, in_keys=[observation_key, head_key], out_keys=[out_key])
 
 
 def find_multihead_nets(module: nn.Module) -> list[MultiHeadQNet]:

@@ -103,7 +103,7 @@ class OptionRelabeler:
         start = batch.get("l1_state").reshape(n).tolist()
         nxt = batch.get(("next", "l1_state")).reshape(n).tolist()
         end = batch.get(("run_end", "l1_state")).reshape(n).tolist()
-        option = batch.get("option")
+        option = batch.get("head")
         reward = batch.get(("next", "option_reward"))
         mc_return = batch.get("mc_return")
         steps_left = batch.get("run_steps_left").reshape(n)

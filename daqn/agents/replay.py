@@ -46,7 +46,7 @@ _FLAGS = ("option_done", "option_truncated", "terminated", "truncated", "done")
 _COLUMNS_1 = (*_FLAGS, "option_reward", "reward", "mc_return")
 _MAX_REDRAWS = 16
 # Columns the buffer always stores (extra keys may not reuse these names).
-_STORED = (*_COLUMNS_1, "action", "option", "option_eval", "obs_serial", "next_offset", "index")
+_STORED = (*_COLUMNS_1, "action", "head", "option_eval", "obs_serial", "next_offset", "index")
 # Extra keys computed by the buffer when a run ends, not read from the batch:
 STEPS_LEFT = "run_steps_left"  # steps left in the run after this transition
 RUN_END = "run_end"  # ("run_end", name): ("next", name) at the run's last transition
@@ -214,13 +214,13 @@ class OptionRunTransform(Transform):
                 "OptionReplayBuffer.extend: 'action' must be integer indices in [0, 255] "
                 f"(stored as uint8), got dtype {action.dtype}"
             )
-        option = col(td, "option", torch.zeros(td.shape, dtype=torch.int64))
-        if (option < 0).any() or (option > torch.iinfo(torch.int16).max).any():
-            raise ValueError("OptionReplayBuffer.extend: 'option' must be in [0, 32767]")
+        head = col(td, "head", torch.zeros(td.shape, dtype=torch.int64))
+        if (head < 0).any() or (head > torch.iinfo(torch.int16).max).any():
+            raise ValueError("OptionReplayBuffer.extend: 'head' must be in [0, 32767]")
         option_eval = col(td, "option_eval", torch.zeros(td.shape, dtype=torch.bool))
         meta = {
             "action": action.to(torch.uint8),
-            "option": option.to(torch.int16),
+            "head": head.to(torch.int16),
             "option_eval": option_eval.bool(),
             "option_reward": option_reward,
             "reward": reward,
@@ -308,7 +308,7 @@ class OptionRunTransform(Transform):
             {
                 "observation": obs,
                 "action": rows["action"].to(torch.int64),
-                "option": rows["option"].to(torch.int64),
+                "head": rows["head"].to(torch.int64),
                 "option_eval": rows["option_eval"].clone(),
                 "mc_return": rows["mc_return"].clone(),
                 "next": TensorDict(nxt_td, rows.batch_size),
@@ -333,6 +333,20 @@ class OptionRunTransform(Transform):
         self.frames.load_state_dict(state["frames"])
         self.last_serial = list(state["last_serial"])
         self.pending = [[dict(chunk) for chunk in chunks] for chunks in state["pending"]]
+
+
+def _head_named_head(state: dict) -> dict:
+    """``state`` with the stored ``option`` column (the Q-head index, named so before 2026-12-18)
+    renamed ``head``, in the transition rows and the pending runs."""
+    storage = state["transitions"]["_storage"]
+    rows = storage.get("_storage")
+    if not isinstance(rows, dict) or "option" not in rows:
+        return state
+    rows = TensorDict().load_state_dict(rows, strict=False).rename_key_("option", "head").state_dict()
+    transitions = {**state["transitions"], "_storage": {**storage, "_storage": rows}}
+    pending = [[{("head" if k == "option" else k): v for k, v in chunk.items()} for chunk in chunks]
+               for chunks in state["pending"]]
+    return {**state, "transitions": transitions, "pending": pending}
 
 
 class IntactSampler(RandomSampler):
@@ -564,11 +578,11 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
         """Stored column ``name`` (flat storage name, e.g. ``"run_end_l1_state"``) of the committed rows."""
         return torch.as_tensor(self.storage[: len(self)].get(name))
 
-    def options_present(self) -> torch.Tensor:
-        """Distinct option ids among committed transitions."""
+    def heads_present(self) -> torch.Tensor:
+        """Distinct Q-head indices among committed transitions."""
         if len(self) == 0:
             return torch.zeros(0, dtype=torch.int64)
-        return torch.unique(self.column("option").long())
+        return torch.unique(self.column("head").long())
 
     def nbytes(self) -> int:
         """Bytes of the tensors :meth:`state_dict` saves: the written frame-ring slots, the
@@ -623,7 +637,9 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
 
     def load_state_dict(self, state: dict) -> None:
         """Loads :meth:`state_dict`, trimmed or not (checkpoints written before the state was
-        trimmed hold every preallocated row and slot)."""
+        trimmed hold every preallocated row and slot; before 2026-12-18 the head column was
+        named ``option``)."""
+        state = _head_named_head(state)
         cfg = state["config"]
         cfg = {**cfg, "extra_keys": _as_keys(cfg.get("extra_keys", ()))}  # older checkpoints: none
         for key, value in self._config().items():

@@ -34,7 +34,7 @@ class HeadAllocator(TensorDictModuleBase):
     has one. Evaluation uses an allocator without: the options it finds are undone afterwards.
     """
 
-    in_keys = ["option"]
+    in_keys = ["head"]
     out_keys: list = []
 
     def __init__(self, planner: RMaxPlanner, qnet, learner=None):
@@ -68,7 +68,7 @@ class EvalEpsilon(TensorDictModuleBase):
     greedily would only walk into a wall.
     """
 
-    in_keys = ["epsilon", "option"]
+    in_keys = ["epsilon", "head"]
     out_keys = ["epsilon"]
 
     def __init__(self, epsilon: float):
@@ -77,7 +77,7 @@ class EvalEpsilon(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         eps = tensordict.get("epsilon")
-        explore = tensordict.get("option").reshape(eps.shape) == EXPLORE_HEAD
+        explore = tensordict.get("head").reshape(eps.shape) == EXPLORE_HEAD
         tensordict.set("epsilon", torch.where(explore, eps, eps.clamp(max=self.epsilon)))
         return tensordict
 
@@ -101,7 +101,7 @@ class LearnedSkills:
                           int(action_spec(env).space.n), capacity=network.head_capacity).to(device)
         self.qnet = q.module
         greedy = DevicePolicy(make_policy(q, action_spec(env)), device,
-                              in_keys=["observation", "option", "epsilon"], out_keys=["action"])
+                              in_keys=["observation", "head", "epsilon"], out_keys=["action"])
         self.eval_epsilon = EvalEpsilon(min_epsilon)
         self.relabel = None
         if relabel_fraction:  # the relabeler rejects a fraction outside [0, 1]

@@ -132,7 +132,7 @@ class SuccessReplay:
         if n < batch_size:
             self._then(batch[n:])  # a view: the relabeler writes through to the batch
         if n:
-            option = batch.get("option")
+            option = batch.get("head")
             option[:n] = torch.tensor(heads, dtype=option.dtype, device=option.device)
             last = batch.get(("next", "l1_state"))[:n] == batch.get(RUN_END_STATE)[:n]
             reward = batch.get(("next", "option_reward"))

@@ -244,7 +244,7 @@ class AtariTransformedEnv(TransformedEnv):
         # carried keys (None) are passed on as they are, on both paths
         self._option_key_specs = tuple(
             (key, dtype, torch.Size(shape)) for key, dtype, shape in (
-                ("option", torch.int64, ()), ("option_id", torch.int64, ()), ("option_start", torch.int64, (n,)),
+                ("head", torch.int64, ()), ("option_id", torch.int64, ()), ("option_start", torch.int64, (n,)),
                 ("option_start_predicates", torch.bool, (m,)), ("option_goal", torch.int64, (n,)),
                 ("epsilon", torch.float32, ()), ("option_eval", torch.bool, ()), ("option_steps", torch.int64, ()),
                 ("option_return", torch.float64, ())))
@@ -253,7 +253,7 @@ class AtariTransformedEnv(TransformedEnv):
                 key not in obs_spec.keys() or (obs_spec[key].dtype, obs_spec[key].shape) != (dtype, shape)
                 for key, dtype, shape in self._option_key_specs):
             return
-        carried = ("option", "option_goal", "epsilon", "option_eval")
+        carried = ("head", "option_goal", "epsilon", "option_eval")
         self._root_checks = tuple((key, None, None) if key in carried else (key, dtype, shape)
                                   for key, dtype, shape in self._option_key_specs)
         # step_mdp's key sets (keep_other=True, exclude_reward=True, exclude_done=False,
@@ -332,7 +332,7 @@ class AtariTransformedEnv(TransformedEnv):
         """``OptionKeysTransform._step`` on one CPU transition, into ``values`` (the ``next`` entries).
 
         ``root``: the root's option keys in ``OPTION_KEYS`` order, None where absent (then the
-        reset default: ``option`` 0, ``option_id`` NO_OPTION, ``option_start`` /
+        reset default: ``head`` 0, ``option_id`` NO_OPTION, ``option_start`` /
         ``option_start_predicates`` the new abstract state, ``option_goal`` -1, ``epsilon`` 1,
         ``option_eval`` False, ``option_steps`` / ``option_return`` 0); ``abstract`` / ``preds``:
         the new abstract state's tensors. The sums are those of the transform (int64; float64
@@ -343,7 +343,7 @@ class AtariTransformedEnv(TransformedEnv):
         are the transform's; the tensors are shared, so write option keys out of place, as
         ``PlannerPolicy`` does).
         """
-        option, option_id, start, start_preds, goal, epsilon, evaluation, steps, ret = root
+        head, option_id, start, start_preds, goal, epsilon, evaluation, steps, ret = root
         if option_id is not None and option_id.item() != NO_OPTION:  # an option runs: count it
             new_steps = torch.from_numpy(np.array(1 if steps is None else steps.item() + 1, np.int64))
             total = (0.0 if ret is None else ret.item()) + values["reward"].item()
@@ -360,7 +360,7 @@ class AtariTransformedEnv(TransformedEnv):
             new_steps, new_ret, start, start_preds = steps, ret, abstract, preds
             if option_id is None:
                 option_id = torch.from_numpy(np.array(NO_OPTION, np.int64))
-        values["option"] = torch.from_numpy(np.zeros((), np.int64)) if option is None else option
+        values["head"] = torch.from_numpy(np.zeros((), np.int64)) if head is None else head
         values["option_id"] = option_id
         values["option_start"] = start
         values["option_start_predicates"] = start_preds

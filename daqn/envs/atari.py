@@ -232,7 +232,7 @@ def make_atari_env(game: str, frame_skip: int = 4, noop_max: int = 30, repeat_ac
     Writes ``observation`` uint8 ``[frame_stack, 84, 84]``, the true-state keys ``ram``,
     ``ram_stable``, ``lives``, ``room``, ``life_lost``, then ``abstract`` / ``predicates``,
     ``("next", "option_reward"/"option_done"/"option_truncated")`` and the planner's option
-    keys (``option``, ``option_id``, ``option_start``, ``option_start_predicates``,
+    keys (``head``, ``option_id``, ``option_start``, ``option_start_predicates``,
     ``option_goal``, ``epsilon``, ``option_eval``, ``option_steps``, ``option_return``: state
     and observation keys, see :mod:`daqn.abstraction.option_keys`), so a stock TorchRL
     ``Collector`` can run :class:`daqn.planner.module.PlannerPolicy` on it. A life loss ends the

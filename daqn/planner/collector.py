@@ -38,7 +38,7 @@ class PlannerCollector(Collector, RunCounts):
         env: TorchRL env (batch ``[]`` or ``[B]``) writing ``abstract``, ``predicates``, the option
             signal and the option keys.
         policy: the L0 policy (a TensorDict module or callable) reading ``observation``,
-            ``option`` (the head), ``epsilon`` and writing ``action``.
+            ``head`` (the Q-head index), ``epsilon`` and writing ``action``.
         planner: the L1 agent (:class:`RMaxPlanner`), which chooses and learns.
         frames_per_batch, total_frames: as for ``Collector`` (``total_frames=-1``: no end).
         evaluate: plan without optimism over known options (evaluation runs).

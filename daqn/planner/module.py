@@ -59,7 +59,7 @@ def _flags(td: TensorDictBase, key, n: int) -> np.ndarray:
 
 
 #: the option keys that say which run a row belongs to (what :func:`choice_from_row` reads)
-_CHOICE_KEYS = ("option", "option_id", "option_start", "option_start_predicates", "option_goal", "epsilon",
+_CHOICE_KEYS = ("head", "option_id", "option_start", "option_start_predicates", "option_goal", "epsilon",
                 "option_eval")
 
 
@@ -151,7 +151,7 @@ class PlannerPolicy(TensorDictModuleBase):
             c = self.planner.choose(abstract[b], preds[b], evaluate=self.evaluate,
                                     episode_start=bool(episode_start[b]))
             self.choices[b] = c
-            row = {"option": c.head, "option_id": c.option, "option_start": torch.as_tensor(c.start),
+            row = {"head": c.head, "option_id": c.option, "option_start": torch.as_tensor(c.start),
                    "option_start_predicates": torch.as_tensor(c.start_predicates),
                    "option_goal": torch.as_tensor(c.goal), "epsilon": c.epsilon, "option_eval": c.evaluation,
                    "option_steps": 0, "option_return": 0.0}
@@ -197,7 +197,7 @@ def choice_from_row(planner: RMaxPlanner, row: dict) -> OptionChoice:
     start = np.asarray(row["option_start"], np.int64).reshape(-1)
     preds = np.asarray(row["option_start_predicates"], bool).reshape(-1)
     index = planner.observe_state(start, preds)
-    return OptionChoice(option=int(row["option_id"]), head=int(row["option"]), start_index=index, start=start,
+    return OptionChoice(option=int(row["option_id"]), head=int(row["head"]), start_index=index, start=start,
                         start_predicates=preds, goal=np.asarray(row["option_goal"], np.int64).reshape(-1),
                         epsilon=float(row["epsilon"]), evaluation=bool(row["option_eval"]))
 
