@@ -107,6 +107,17 @@ class DAQNAgent:
                                           total_frames=total_frames, planner_policy=self.planner_policy)
         return self.collector
 
+    def worker_policy(self, sync):
+        """The policy for a multi-process collector's workers (``MultiSyncCollector``): a copy of the
+        planner that chooses without learning, reloaded from ``sync``
+        (:class:`~daqn.planner.sync.PlannerSync`, which the learner's process publishes to after
+        recording each batch with ``OptionRecorder(agent.planner, episode_ends_only=False)``), then
+        the L0 policy; TorchRL's ``update_policy_weights_()`` moves the Q-network's weights."""
+        if not hasattr(self.skills, "worker_policy"):
+            raise ValueError("agent.l0=oracle plans on the env it steps: use an in-process collector")
+        planner_policy = PlannerPolicy(self.planner, record=False, sync=sync)
+        return Sequence(planner_policy, self.skills.worker_policy(self.planner))
+
     def observe(self, batch: TensorDictBase) -> list[float]:
         """Store the batch and run the L0 updates it is due (none for the oracle)."""
         self._epsilons.append(float(batch.get("epsilon").float().mean()))

@@ -120,6 +120,8 @@ class LearnedSkills:
         self.learner = make_learner(q, learner, optim, batch_transform=self.relabel if self.success is None else None)
         self.heads = HeadAllocator(planner, self.qnet, self.learner if network.head_init == "sibling" else None)
         self.policy = Sequence(self.heads, greedy)
+        # a multi-process collector's workers: heads for their planner copy's options, no learner
+        self.worker_policy = lambda worker_planner: Sequence(HeadAllocator(worker_planner, self.qnet), greedy)
         eval_heads = HeadAllocator(planner, self.qnet)
         self.eval_policy_for = lambda eval_env: Sequence(eval_heads, self.eval_epsilon, greedy)
 
@@ -132,7 +134,9 @@ class LearnedSkills:
         self.eval_epsilon.epsilon = epsilon
 
     def observe(self, batch: TensorDictBase) -> list[float]:
-        """Store the batch and run the L0 updates it is due."""
+        """Store the batch and run the L0 updates it is due. The heads of options discovered from
+        it are set up first: under a multi-process collector the policy that does it runs elsewhere."""
+        self.heads(batch)
         self.replay.extend(batch)
         out = self.learner.step(self.replay if self.success is None else self.success, batch.numel())
         return [out["loss"]] if out else []

@@ -26,12 +26,10 @@ Example:
     >>> for batch in collector:
     ...     recorder(batch)           # the runs that ended with an episode
 
-Multi-process collectors (``MultiSyncCollector``) are a follow-up: each worker holds its own
-copy of the planner inside its policy, so after the main process records a batch the workers'
-planners must be refreshed with ``planner.state_dict()`` (TorchRL's weight sync moves only the
-policy's tensors, not the planner's python/numpy model). Until that sync exists, use an
-in-process collector (``Collector``, optionally over a ``ParallelEnv``, whose workers only step
-the envs and receive the option keys as declared env inputs).
+Multi-process collectors (``MultiSyncCollector``): each worker holds a copy of the planner in
+its policy, ``PlannerPolicy(planner, record=False, sync=sync)``; the main process records every
+run from the batches and publishes the planner through a :class:`~daqn.planner.sync.PlannerSync`,
+which the copies reload before choosing (``agent.worker_policy(sync)`` builds that policy).
 """
 from __future__ import annotations
 
@@ -96,6 +94,8 @@ class PlannerPolicy(TensorDictModuleBase):
         record: hand the planner the runs that ended at the last step (see the module
             docstring); False in a copy that must not learn (a multi-process collector's worker).
         runs: the :class:`OptionRuns` to count into (a fresh one by default: ``self.runs``).
+        sync: a :class:`~daqn.planner.sync.PlannerSync` to reload the learner's planner from
+            before choosing (a worker's copy).
 
     Reads ``abstract``, ``predicates``, the option keys, ``option_done``, ``option_truncated``
     (and ``is_init`` when present); writes the option keys of
@@ -107,9 +107,9 @@ class PlannerPolicy(TensorDictModuleBase):
     out_keys = list(_WRITTEN)
 
     def __init__(self, planner: RMaxPlanner, evaluate: bool = False, record: bool = True,
-                 runs: OptionRuns | None = None):
+                 runs: OptionRuns | None = None, sync=None):
         super().__init__()
-        self.planner, self.evaluate, self.record = planner, bool(evaluate), bool(record)
+        self.planner, self.evaluate, self.record, self.sync = planner, bool(evaluate), bool(record), sync
         self.runs = OptionRuns() if runs is None else runs
         self.choices: list[OptionChoice | None] = []
         self.options_started = 0
@@ -134,6 +134,8 @@ class PlannerPolicy(TensorDictModuleBase):
         cfg = self.planner.config
         abstract = tensordict.get("abstract").reshape(n, cfg["num_attributes"]).cpu().numpy()
         preds = tensordict.get("predicates").reshape(n, cfg["num_predicates"]).cpu().numpy()
+        if self.sync is not None:
+            self.sync.refresh(self.planner)
         closing = need & ~episode_start
         if self.record and closing.any():  # the runs that ended at the last step, in env order
             rows = _rows(tensordict, (*_CHOICE_KEYS, "option_return"), n)
