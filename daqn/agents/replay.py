@@ -556,13 +556,15 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
             out = transform(out)
         return out
 
-    def intact_rows(self, index: torch.Tensor) -> TensorDictBase:
+    def intact_rows(self, index: torch.Tensor, with_mask: bool = False):
         """The stored rows at storage rows ``index`` (flat stored names, see :meth:`stored_name`,
-        plus ``index``), less those whose frames have since been overwritten."""
+        plus ``index``), less those whose frames have since been overwritten; with ``with_mask``,
+        also which of ``index`` were kept."""
         index = torch.as_tensor(index, dtype=torch.int64).reshape(-1)
         rows = self.storage.get(index)
         rows.set("index", index)
-        return rows[self.codec.intact(rows)]
+        intact = self.codec.intact(rows)
+        return (rows[intact], intact) if with_mask else rows[intact]
 
     def rows(self, index: torch.Tensor) -> TensorDict:
         """The stored transitions at storage rows ``index`` (as :meth:`sample` gives them), less

@@ -66,11 +66,12 @@ class SuccessReplay:
         self.drawn = 0  # rows replaced so far
         self._calls = 0
         self._groups: list[tuple[int, torch.Tensor, int, int]] = []  # (option, rows, start, end)
+        self._table = None  # the groups as tensors for a vectorised draw (see _index_table)
 
     def rebuild(self) -> None:
         """Group the stored rows by the option their run achieved (rows of runs that ended where they began,
         in an unknown state or in no option's goal are left out)."""
-        self._groups = []
+        self._groups, self._table = [], None
         if len(self.replay) == 0:
             return
         model = self._model()
@@ -91,31 +92,37 @@ class SuccessReplay:
             option = next((o for o in model.applicable_options(s) if model.goal_of(s, o) == goal), None)
             if option is not None:
                 self._groups.append((option, moved[order[first:first + count]], s, e))
+        if self._groups:
+            rows = [g[1] for g in self._groups]
+            sizes = torch.tensor([r.numel() for r in rows])
+            self._table = {"rows": torch.cat(rows), "first": torch.cumsum(sizes, 0) - sizes, "size": sizes,
+                           "head": torch.tensor([head_of(g[0]) for g in self._groups]),
+                           "start": torch.tensor([g[2] for g in self._groups]),
+                           "end": torch.tensor([g[3] for g in self._groups])}
 
     def __len__(self) -> int:
         return len(self.replay)
 
-    def _pick(self, k: int) -> tuple[TensorDictBase | None, list[int]]:
+    def _pick(self, k: int) -> tuple[TensorDictBase | None, torch.Tensor]:
         """Stored rows of ``k`` drawn successful runs (a (start state, goal) pair of a known option
         uniformly, then a step of one of its runs) and their options' heads, less rows overwritten
         by a later run since the rebuild."""
-        heads = int(self.num_heads())
-        groups = [g for g in self._groups if head_of(g[0]) < heads]
-        if not groups or k == 0:
-            return None, []
-        which = torch.randint(len(groups), (k,), generator=self.generator).tolist()
-        index = torch.tensor([int(groups[w][1][torch.randint(groups[w][1].numel(), (1,), generator=self.generator)])
-                              for w in which])
-        meta = self.replay.intact_rows(index)
-        wanted = {int(i): groups[w] for i, w in zip(index.tolist(), which)}
-        start, end = (meta[self.replay.stored_name(key)].reshape(-1).tolist() for key in ("l1_state", RUN_END_STATE))
-        keep, heads_of = [], []
-        for j, (i, s, e) in enumerate(zip(meta["index"].tolist(), start, end)):
-            option, _, gs, ge = wanted[i]
-            if (s, e) == (gs, ge):  # not overwritten by a later run since the rebuild
-                keep.append(j)
-                heads_of.append(head_of(option))
-        return (meta[torch.tensor(keep, dtype=torch.int64)] if keep else None), heads_of
+        table = self._table
+        if table is None or k == 0:
+            return None, torch.zeros(0, dtype=torch.int64)
+        eligible = (table["head"] < int(self.num_heads())).nonzero().squeeze(-1)
+        if eligible.numel() == 0:
+            return None, torch.zeros(0, dtype=torch.int64)
+        which = eligible[torch.randint(eligible.numel(), (k,), generator=self.generator)]
+        offset = (torch.rand(k, generator=self.generator) * table["size"][which]).long()
+        index = table["rows"][table["first"][which] + offset]
+        meta, intact = self.replay.intact_rows(index, with_mask=True)
+        kept = which[intact]  # the drawn groups of the rows still intact
+        start, end = (meta[self.replay.stored_name(key)].reshape(-1).long() for key in ("l1_state", RUN_END_STATE))
+        same = (start == table["start"][kept]) & (end == table["end"][kept])  # not overwritten since the rebuild
+        if not same.any():
+            return None, torch.zeros(0, dtype=torch.int64)
+        return meta[same], table["head"][kept[same]]
 
     def sample(self, batch_size: int) -> TensorDictBase:
         """A batch whose first rows are steps of successful runs, relabelled to the option their run
@@ -128,12 +135,12 @@ class SuccessReplay:
         self._calls += 1
         rows, heads = self._pick(int(round(self.fraction * batch_size)))
         batch = self.replay.sample(batch_size, include=rows)
-        n = len(heads)
+        n = int(heads.numel())
         if n < batch_size:
             self._then(batch[n:])  # a view: the relabeler writes through to the batch
         if n:
-            option = batch.get("head")
-            option[:n] = torch.tensor(heads, dtype=option.dtype, device=option.device)
+            head = batch.get("head")
+            head[:n] = heads.to(dtype=head.dtype, device=head.device)
             last = batch.get(("next", "l1_state"))[:n] == batch.get(RUN_END_STATE)[:n]
             reward = batch.get(("next", "option_reward"))
             reward[:n] = last.reshape(reward[:n].shape).to(reward.dtype)
