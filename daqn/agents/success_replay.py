@@ -66,7 +66,7 @@ class SuccessReplay:
         self.drawn = 0  # rows replaced so far
         self._calls = 0
         self._groups: list[tuple[int, torch.Tensor, int, int]] = []  # (option, rows, start, end)
-        self._table = None  # the groups as tensors for a vectorised draw (see _index_table)
+        self._table = None  # the groups as tensors for one vectorised draw (built by rebuild)
 
     def rebuild(self) -> None:
         """Group the stored rows by the option their run achieved (rows of runs that ended where they began,

@@ -1,8 +1,9 @@
 """PlannerCollector: TorchRL's ``Collector`` running DAQN's two levels, the L1 learner in this process.
 
 It is a stock :class:`torchrl.collectors.Collector` over ``Sequence(PlannerPolicy(planner),
-policy)`` whose ``postproc`` hands the planner the option runs that ended in each batch
-(:class:`~daqn.planner.module.OptionRecorder`). Everything else is TorchRL's: iteration,
+policy)``: the planner policy hands the planner each option run at the step after it ended, and
+the ``postproc`` (:class:`~daqn.planner.module.OptionRecorder`) those of each batch that ended
+with their episode. Everything else is TorchRL's: iteration,
 ``frames_per_batch`` / ``total_frames``, single and batched envs, ``shutdown``. The env must
 carry the planner's option keys (``make_env`` and ``make_atari_env`` install an
 :class:`~daqn.abstraction.option_keys.OptionKeysTransform`); its ``OptionSignalTransform`` caps
