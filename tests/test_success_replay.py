@@ -64,35 +64,39 @@ def test_draws_are_balanced_over_the_options_not_over_rows(agent):
     success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
                             fraction=1.0, gamma=0.99, seed=4)
     success.rebuild()
-    rows_per_option = Counter()
-    for option, rows, _, _ in success._groups:
-        rows_per_option[option] += rows.numel()
-    assert len(rows_per_option) >= 2
+    table = success._table
+    rows_per_head = Counter()
+    for head, size in zip(table["head"].tolist(), table["size"].tolist()):
+        rows_per_head[head] += size
+    assert len(rows_per_head) >= 2
     drawn = Counter()
     for _ in range(20):
         drawn.update(success.sample(200)["head"].tolist())
-    heads = {o + 1 for o in rows_per_option}
-    assert set(drawn) == heads
-    groups = Counter(o + 1 for o, _, _, _ in success._groups)  # an option is drawn per start state it has
+    assert set(drawn) == set(rows_per_head)
+    groups = Counter(table["head"].tolist())  # an option is drawn once per start state it has
     total = sum(drawn.values())
     for head, count in drawn.items():
-        assert count / total == pytest.approx(groups[head] / len(success._groups), abs=0.05)
+        assert count / total == pytest.approx(groups[head] / len(table["head"]), abs=0.05)
     # uniform draws would follow the rows, which are far from even
-    assert max(rows_per_option.values()) > 3 * min(rows_per_option.values())
+    assert max(rows_per_head.values()) > 3 * min(rows_per_head.values())
 
 
 def test_rows_overwritten_since_the_rebuild_are_not_replayed():
     agent = run_loop("agent.success_fraction=1.0", "agent.replay.capacity=600", batches=8)
     success = agent.success
     success.rebuild()
-    stale = [(o, rows.clone(), s, e) for o, rows, s, e in success._groups]
+    stale = {name: column.clone() for name, column in success._table.items()}
     collector = agent.make_collector(agent.collector.env, 100, 600)
     for batch in collector:  # overwrite the whole small buffer, without the updates that rebuild
         agent.replay.extend(tag_l1_states(batch, agent.planner.model))
-    success._groups, success._calls = stale, 1  # no rebuild at the next call
-    before = success.drawn
-    out = success.sample(32)
-    check_rows(agent, out, success.drawn - before)
+    success._table, success._calls = stale, 1  # no rebuild at the next call: _pick draws from the stale index
+    kept = []
+    for _ in range(10):
+        before = success.drawn
+        out = success.sample(32)
+        check_rows(agent, out, success.drawn - before)
+        kept.append(success.drawn - before)
+    assert sum(kept) < 0.9 * 10 * 8  # of the 8 rows a batch draws from the stale index, the overwritten are dropped
 
 
 def test_bad_arguments_are_refused(agent):
@@ -107,7 +111,7 @@ def test_a_checkpoint_keeps_the_draws_and_the_index_is_rebuilt_on_load(agent):
     _, env, _, resumed = build_agent("env=toy_mr", "agent.learner.learning_starts=300", "agent.success_fraction=0.25")
     resumed.load_state_dict(state)
     assert torch.equal(resumed.success.generator.get_state(), agent.success.generator.get_state())
-    assert resumed.success._calls == 0 and not resumed.success._groups  # rebuilt at its first batch
+    assert resumed.success._calls == 0 and resumed.success._table is None  # rebuilt at its first batch
     env.close()
 
 

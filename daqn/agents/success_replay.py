@@ -12,7 +12,7 @@ included; the reward and Monte-Carlo return are recomputed for that option, as i
 goal) pair at a time rather than a row at a time, gives every known option's head its
 successes, however rare (an option that applies in several states is drawn once per state).
 
-The index (storage rows grouped by the option their run achieved) is rebuilt every
+The index (storage rows grouped by the (start state, goal) pair their run achieved) is rebuilt every
 ``rebuild_every`` calls from the replay's ``l1_state`` / ``run_end_l1_state`` columns (the
 :data:`~daqn.agents.relabel.RELABEL_KEYS`); rows overwritten since are dropped when drawn.
 
@@ -65,13 +65,15 @@ class SuccessReplay:
             self.generator.manual_seed(int(seed))
         self.drawn = 0  # rows replaced so far
         self._calls = 0
-        self._groups: list[tuple[int, torch.Tensor, int, int]] = []  # (option, rows, start, end)
-        self._table = None  # the groups as tensors for one vectorised draw (built by rebuild)
+        self._table: dict[str, torch.Tensor] | None = None  # the index, built by rebuild()
 
     def rebuild(self) -> None:
-        """Group the stored rows by the option their run achieved (rows of runs that ended where they began,
-        in an unknown state or in no option's goal are left out)."""
-        self._groups, self._table = [], None
+        """Index the stored rows by the (start state, goal state) pair of the run they belong to, for
+        pairs that are a known option's move (rows of runs that ended where they began, in an unknown
+        state or in no option's goal are left out). The index is one table of tensors: ``rows`` (the
+        storage rows, a group after another), ``first`` / ``size`` (each group's slice), ``head``,
+        ``start`` and ``end`` (each group's option head and states)."""
+        self._table = None
         if len(self.replay) == 0:
             return
         model = self._model()
@@ -81,24 +83,23 @@ class SuccessReplay:
         if moved.numel() == 0:
             return
         width = model.num_states  # > every stored index: states are never removed
-        pair = start[moved] * width + end[moved]
-        pairs, inverse = torch.unique(pair, return_inverse=True)
-        order = torch.argsort(inverse, stable=True)
+        pairs, inverse = torch.unique(start[moved] * width + end[moved], return_inverse=True)
         counts = torch.bincount(inverse, minlength=pairs.numel())
-        bounds = (torch.cumsum(counts, 0) - counts).tolist()
-        for p, first, count in zip(pairs.tolist(), bounds, counts.tolist()):
+        heads = []
+        for p in pairs.tolist():
             s, e = divmod(p, width)
             goal = model.state_attrs[e]
             option = next((o for o in model.applicable_options(s) if model.goal_of(s, o) == goal), None)
-            if option is not None:
-                self._groups.append((option, moved[order[first:first + count]], s, e))
-        if self._groups:
-            rows = [g[1] for g in self._groups]
-            sizes = torch.tensor([r.numel() for r in rows])
-            self._table = {"rows": torch.cat(rows), "first": torch.cumsum(sizes, 0) - sizes, "size": sizes,
-                           "head": torch.tensor([head_of(g[0]) for g in self._groups]),
-                           "start": torch.tensor([g[2] for g in self._groups]),
-                           "end": torch.tensor([g[3] for g in self._groups])}
+            heads.append(-1 if option is None else head_of(option))
+        heads = torch.tensor(heads, dtype=torch.int64)
+        known = heads >= 0
+        if not known.any():
+            return
+        keep = known[inverse]  # rows of a known option's pair, grouped by pair
+        rows = moved[keep][torch.argsort(inverse[keep], stable=True)]
+        size = counts[known]
+        self._table = {"rows": rows, "first": torch.cumsum(size, 0) - size, "size": size, "head": heads[known],
+                       "start": pairs[known] // width, "end": pairs[known] % width}
 
     def __len__(self) -> int:
         return len(self.replay)
@@ -158,4 +159,4 @@ class SuccessReplay:
 
     def load_state_dict(self, state: dict) -> None:
         self.generator.set_state(state["generator"])
-        self._calls = 0  # rebuild at the next call: the index is not saved
+        self._calls, self._table = 0, None  # rebuild at the next call: the index is not saved
