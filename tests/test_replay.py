@@ -313,6 +313,35 @@ def test_ring_overwrite_never_returns_stale_frames(frame_capacity):
         assert 0 < failures < 60
 
 
+def test_included_rows_open_the_batch_read_with_the_draw_and_lost_frames_are_redrawn():
+    fs = 4
+    batch, steps = make_streams(2, 90, fs, seed=5)
+    rb = OptionReplayBuffer(capacity=1000, obs_shape=SHAPE, frame_stack=fs, gamma=0.9, num_envs=2,
+                            batch_size=16, seed=3)
+    rb.extend(batch)
+    ref = reference(steps, 0.9)
+    index = torch.tensor([3, 40, 3, 100, 7])
+    state = rb.sampler.generator.get_state()
+    out = rb.sample(16, include_index=index)
+    assert torch.equal(out["index"][:5], index)
+    check_sample(out, ref, fs)
+    rb.sampler.generator.set_state(state)  # the same batch as from the rows read beforehand
+    other = rb.sample(16, include=rb.intact_rows(index))
+    assert all(torch.equal(out[k], other[k]) for k in other.keys(True, True))
+    # a small frame ring: a row whose frames were overwritten is replaced by a uniform draw
+    small = OptionReplayBuffer(capacity=100, obs_shape=SHAPE, frame_stack=fs, gamma=0.9, num_envs=2,
+                               batch_size=8, seed=3, frame_capacity=60)
+    for start in range(0, 90, 10):
+        small.extend(batch[:, start:start + 10])
+    _, intact = small.intact_rows(torch.arange(len(small)), with_mask=True)
+    lost, kept = (~intact).nonzero()[0], intact.nonzero()[0]
+    out = small.sample(8, include_index=torch.cat([kept, lost]))
+    assert int(out["index"][0]) == int(kept) and int(out["index"][1]) != int(lost)
+    assert bool(small.intact_rows(out["index"], with_mask=True)[1].all())
+    with pytest.raises(ValueError, match="include or include_index"):
+        rb.sample(16, include=rb.intact_rows(index), include_index=index)
+
+
 def test_baseline_env_reward_episode_returns_without_option_key():
     batch, steps = make_streams(1, 80, 4, seed=2, p_done=0.1, with_options=False)
     assert sum(s["done"] for s in steps[0]) >= 3

@@ -364,8 +364,16 @@ class IntactSampler(RandomSampler):
         #: without reading the rows again
         self.last_draw: tuple | None = None
 
-    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
-        index, info = super().sample(storage, batch_size)
+    def sample(self, storage, batch_size: int, prefix: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+        """``batch_size`` storage rows drawn uniformly; with ``prefix``, those rows open the draw
+        and only the rest is drawn (a prefix row whose frames are gone is redrawn like any other)."""
+        head = 0 if prefix is None else prefix.numel()
+        if batch_size > head:
+            index, info = super().sample(storage, batch_size - head)
+            if head:
+                index = torch.cat([prefix.to(index.dtype), index])
+        else:
+            index, info = prefix.to(torch.int64).clone(), {}
         rows = storage.get(index)
         chains = self.codec.chains(rows)
         for _ in range(_MAX_REDRAWS):
@@ -522,11 +530,13 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
         return len(self.storage)
 
     def sample(self, batch_size: int | None = None, return_info: bool = False, include_info=None, *,
-               include: TensorDictBase | None = None, **kwargs):
+               include: TensorDictBase | None = None, include_index: torch.Tensor | None = None, **kwargs):
         """Draw transitions uniformly, rebuilding stacks and next frames.
 
         ``include``: stored rows (from :meth:`intact_rows`) that open the batch; the rest is
-        drawn uniformly, and all are assembled at once. The draw calls the sampler, the storage
+        drawn uniformly, and all are assembled at once. ``include_index``: storage rows that open
+        the batch, read with the uniform rows in one pass; one whose frames have been overwritten
+        is replaced by a uniform draw (the batch's ``index`` tells). The draw calls the sampler, the storage
         and the transforms directly, without TorchRL's locks and counters (~1/3 of its time), so
         it gives the batch ``TensorDictReplayBuffer.sample`` gives from the same generator state;
         ``fast_paths.ENABLED = False``, ``return_info`` or ``wait`` take TorchRL's own ``sample``.
@@ -534,16 +544,25 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
         bs = self.batch_size if batch_size is None else int(batch_size)
         if len(self) == 0:
             raise RuntimeError("OptionReplayBuffer.sample: no committed transitions yet")
-        direct = include is not None or fast_paths.ENABLED
-        if not direct or return_info or include_info is not None or kwargs:
-            if include is not None:
+        given = include is not None or include_index is not None
+        if include is not None and include_index is not None:
+            raise ValueError("OptionReplayBuffer.sample: pass include or include_index, not both")
+        if not (given or fast_paths.ENABLED) or return_info or include_info is not None or kwargs:
+            if given:
                 raise ValueError("OptionReplayBuffer.sample: include takes no return_info / include_info / wait")
             return super().sample(bs, return_info, include_info, **kwargs)
-        head = 0 if include is None else include.shape[0]
+        if include_index is not None:
+            include_index = torch.as_tensor(include_index, dtype=torch.int64).reshape(-1)
+        head = 0 if not given else (include.shape[0] if include is not None else include_index.numel())
         if head > bs:
             raise ValueError(f"OptionReplayBuffer.sample: {head} included rows exceed the batch of {bs}")
         rows = chains = None
-        if bs > head:
+        if include_index is not None:
+            self.sampler.sample(self.storage, bs, prefix=include_index)
+            index, rows, chains = self.sampler.last_draw
+            rows.set("index", index)
+            head = 0  # read with the draw
+        elif bs > head:
             self.sampler.sample(self.storage, bs - head)
             index, rows, chains = self.sampler.last_draw
             rows.set("index", index)

@@ -104,39 +104,53 @@ class SuccessReplay:
     def __len__(self) -> int:
         return len(self.replay)
 
-    def _pick(self, k: int) -> tuple[TensorDictBase | None, torch.Tensor]:
-        """Stored rows of ``k`` drawn successful runs (a (start state, goal) pair of a known option
-        uniformly, then a step of one of its runs) and their options' heads, less rows overwritten
-        by a later run since the rebuild."""
+    def _draw(self, k: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Storage rows of ``k`` drawn successful runs (a (start state, goal) pair of a known option
+        uniformly, then a step of one of its runs) and the table groups they came from."""
         table = self._table
         if table is None or k == 0:
-            return None, torch.zeros(0, dtype=torch.int64)
+            return None
         eligible = (table["head"] < int(self.num_heads())).nonzero().squeeze(-1)
         if eligible.numel() == 0:
-            return None, torch.zeros(0, dtype=torch.int64)
+            return None
         which = eligible[torch.randint(eligible.numel(), (k,), generator=self.generator)]
         offset = (torch.rand(k, generator=self.generator) * table["size"][which]).long()
-        index = table["rows"][table["first"][which] + offset]
-        meta, intact = self.replay.intact_rows(index, with_mask=True)
-        kept = which[intact]  # the drawn groups of the rows still intact
-        start, end = (meta[self.replay.stored_name(key)].reshape(-1).long() for key in ("l1_state", RUN_END_STATE))
-        same = (start == table["start"][kept]) & (end == table["end"][kept])  # not overwritten since the rebuild
-        if not same.any():
-            return None, torch.zeros(0, dtype=torch.int64)
-        return meta[same], table["head"][kept[same]]
+        return table["rows"][table["first"][which] + offset], which
+
+    def _unchanged(self, index: torch.Tensor, which: torch.Tensor, start: torch.Tensor, end: torch.Tensor,
+                   read: torch.Tensor) -> torch.Tensor:
+        """Bool per drawn row: still the row the index was built from (``read`` is the storage row
+        actually read, ``start`` / ``end`` its run's states)."""
+        table = self._table
+        return (read == index) & (start.reshape(-1).long() == table["start"][which]) \
+            & (end.reshape(-1).long() == table["end"][which])
 
     def sample(self, batch_size: int) -> TensorDictBase:
         """A batch whose first rows are steps of successful runs, relabelled to the option their run
         achieved; the rest is drawn uniformly and passed through ``then`` (e.g. the relabeler).
-        One assembly of frames for the whole batch."""
+        One read and one assembly of frames for the whole batch; rows overwritten since the index
+        was built are dropped (the batch is then drawn again with the rows left)."""
         if self.fraction == 0.0:
             return self._then(self.replay.sample(batch_size))
         if self._calls % self.rebuild_every == 0:
             self.rebuild()
         self._calls += 1
-        rows, heads = self._pick(int(round(self.fraction * batch_size)))
-        batch = self.replay.sample(batch_size, include=rows)
-        n = int(heads.numel())
+        drawn = self._draw(int(round(self.fraction * batch_size)))
+        if drawn is None:
+            return self._then(self.replay.sample(batch_size))
+        index, which = drawn
+        n = index.numel()
+        batch = self.replay.sample(batch_size, include_index=index)
+        kept = self._unchanged(index, which, batch.get("l1_state")[:n], batch.get(RUN_END_STATE)[:n],
+                               batch.get("index")[:n])
+        if not kept.all():  # rare: rows overwritten since the rebuild; draw again without them
+            rows, intact = self.replay.intact_rows(index, with_mask=True)
+            names = [self.replay.stored_name(key) for key in ("l1_state", RUN_END_STATE)]
+            kept = self._unchanged(index[intact], which[intact], rows[names[0]], rows[names[1]], rows["index"])
+            rows, which = rows[kept], which[intact][kept]
+            n = int(which.numel())
+            batch = self.replay.sample(batch_size, include=rows if n else None)
+        heads = self._table["head"][which]
         if n < batch_size:
             self._then(batch[n:])  # a view: the relabeler writes through to the batch
         if n:
