@@ -180,7 +180,9 @@ def summarise_run(metrics_csv: Path, solve_reward: float = 1.0) -> dict:
     evaluation reward), so a table can be read off the summary instead of the CSV. Runs with
     ``eval.greedy=true`` add ``frames_to_solve_greedy`` and ``eval_rewards_greedy``, the same for
     the greedy-L0 evaluation (a random step beside a trap ends a single-life Toy MR episode, so
-    evaluations at epsilon 0.01 stay below 1 there even with perfect skills).
+    evaluations at epsilon 0.01 stay below 1 there even with perfect skills). ``first_eval_at_0_95``
+    and ``dips_below_0_9_after`` (the frames of the evaluations below 0.9 after it; None before it)
+    read the recipe issue's steadiness criterion.
     """
     frames_solved, last_eval, best_eval, rooms, frames = None, math.nan, math.nan, 0, 0
     rooms_first_at, evals, greedy = {}, {}, {}
@@ -200,9 +202,13 @@ def summarise_run(metrics_csv: Path, solve_reward: float = 1.0) -> dict:
             if not math.isnan(r) and int(r) > rooms:
                 rooms = int(r)
                 rooms_first_at[rooms] = frames
+    # the recipe issue's steadiness: after the first evaluation >= 0.95, evaluations below 0.9
+    first_good = next((f for f, r in evals.items() if r >= 0.95), None)
+    dips = None if first_good is None else [f for f, r in evals.items() if f > first_good and r < 0.9]
     return {"run": str(metrics_csv.parent), "frames": frames, "frames_to_solve": frames_solved,
             "final_eval_reward": last_eval, "best_eval_reward": best_eval, "max_rooms_discovered": rooms,
             "rooms_first_at": rooms_first_at, "eval_rewards": evals,
+            "first_eval_at_0_95": first_good, "dips_below_0_9_after": dips,
             **({"frames_to_solve_greedy": next((f for f, g in greedy.items() if g >= solve_reward), None),
                 "eval_rewards_greedy": greedy} if greedy else {})}
 

@@ -154,6 +154,10 @@ def test_summarise_run_finds_the_first_solving_frame(tmp_path):
     assert out["rooms_first_at"] == {1: 1000, 2: 2000, 4: 3000}
     assert out["eval_rewards"] == {2000: 0.0, 3000: 1.0, 4000: 0.5}
     assert "frames_to_solve_greedy" not in out  # a run without eval.greedy
+    assert out["first_eval_at_0_95"] == 3000 and out["dips_below_0_9_after"] == [4000]
+    csv_path.write_text("frames,eval_reward\n1000,0.5\n2000,0.9\n")
+    out = summarise_run(csv_path)
+    assert out["first_eval_at_0_95"] is None and out["dips_below_0_9_after"] is None  # never steady-eligible
 
 
 def test_summarise_run_reads_the_greedy_evaluation_when_logged(tmp_path):
