@@ -59,8 +59,6 @@ class PlannerConfig:
     eval_fraction: float = 0.1
     success_window: int = 10
     min_epsilon: float = 0.01
-    # epsilon of the evaluation runs that set success rates; None = min_epsilon (the paper)
-    eval_epsilon: Optional[float] = None
     # tries an option whose recent evaluation success is below weak_success keeps its R-Max value
     # (daqn/planner/value_iteration.py); None = m, the paper
     m_weak: Optional[int] = None

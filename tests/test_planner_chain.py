@@ -186,12 +186,6 @@ def test_epsilon_follows_evaluation_success():
     flags = [c.evaluation for c in choices if c.option != EXPLORE]
     assert len(flags) > 200 and 0.2 < np.mean(flags) < 0.4
     assert all(c.epsilon == planner2.min_epsilon for c in choices if c.evaluation)
-    # eval_epsilon sets the evaluation runs' epsilon apart from the floor of the others
-    planner3 = make(eval_fraction=0.3, eval_epsilon=0.001)
-    planner3.record(planner3.choice_for(a, predicates(a), EXPLORE), 0.0, b, predicates(b), False)
-    choices = [planner3.choose(a, predicates(a)) for _ in range(400)]
-    assert {c.epsilon for c in choices if c.evaluation} == {0.001}
-    assert planner3.choice_for(a, predicates(a), o_b, evaluation=True).epsilon == 0.001
 
 
 def test_heads_and_capacity_error():

@@ -7,8 +7,7 @@ and epsilon to use:
 - explore options share L0 head 0 and act with epsilon 1;
 - discovered option k uses head k + 1 and epsilon ``max(min_epsilon, 1 - success rate)``
   over its recent evaluation runs, wherever they started (1.0 before any);
-- a share ``eval_fraction`` of option runs are evaluation runs at ``eval_epsilon`` (the paper:
-  ``min_epsilon``).
+- a share ``eval_fraction`` of option runs are evaluation runs at ``min_epsilon``.
 
 Example:
     >>> planner = RMaxPlanner(num_attributes=2, num_predicates=1, m=10, n_explore=10)
@@ -59,7 +58,7 @@ class OptionChoice:
     start_predicates: np.ndarray  # bool [M]
     goal: np.ndarray  # int64 [N], all -1 for explore
     epsilon: float
-    evaluation: bool  # evaluation run (epsilon = eval_epsilon, counts for success rate)
+    evaluation: bool  # evaluation run (epsilon = min_epsilon, counts for success rate)
 
 
 class RMaxPlanner:
@@ -76,11 +75,7 @@ class RMaxPlanner:
         vi_max_iters: cap on sweeps per replan.
         eval_fraction: share of option runs that are evaluation runs (paper: periodic).
         success_window: evaluation runs kept per option for its success rate.
-        min_epsilon: floor of every option's epsilon (0.01), and the evaluation runs' by default.
-        eval_epsilon: epsilon of the evaluation runs that set success rates (None = min_epsilon,
-            the paper). Why: a head whose greedy action bumps a wall in one cell is freed by the
-            random steps of a 500-step run at 0.01, so its window reads success while an
-            evaluation at 0.001 stays stuck; evaluating as the protocol does lets the window see it.
+        min_epsilon: epsilon of evaluation runs and floor of every option's epsilon (0.01).
         head_capacity: number of L0 heads (explore head 0 plus discovered options).
         seed: seed of the tie-breaking / evaluation-run RNG.
         joint_attributes: groups of attribute indices that form one attribute of the paper in
@@ -103,14 +98,11 @@ class RMaxPlanner:
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
-                 eval_epsilon: float | None = None):
+                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state"):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
             raise ValueError(f"RMaxPlanner: min_epsilon must be in [0, 1], got {min_epsilon}")
-        if eval_epsilon is not None and not 0.0 <= eval_epsilon <= 1.0:
-            raise ValueError(f"RMaxPlanner: eval_epsilon must be in [0, 1] or None, got {eval_epsilon}")
         if head_capacity < 1:
             raise ValueError(f"RMaxPlanner: head_capacity must be >= 1, got {head_capacity}")
         if success_window < 1:
@@ -120,7 +112,7 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success, explore_scope=explore_scope, eval_epsilon=eval_epsilon)
+                           weak_success=weak_success, explore_scope=explore_scope)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
@@ -139,7 +131,6 @@ class RMaxPlanner:
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
                                  explore_location=location)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
-        self.eval_epsilon = self.min_epsilon if eval_epsilon is None else float(eval_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
         self.evaluate_mode = False
@@ -263,7 +254,7 @@ class RMaxPlanner:
         else:
             goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
             ev = evaluate or bool(self.rng.random() < self.eval_fraction)
-            eps = self.eval_epsilon if ev else self.epsilon_of(option)
+            eps = self.min_epsilon if ev else self.epsilon_of(option)
         return OptionChoice(option, head_of(option), s, start, preds, goal, eps, ev)
 
     def choice_for(self, abstract, predicates, option: int, evaluation: bool = False) -> OptionChoice:
@@ -276,7 +267,7 @@ class RMaxPlanner:
         if option not in self.model.applicable_options(s):
             raise ValueError(f"RMaxPlanner.choice_for: option {option} does not apply at state {tuple(start)}")
         goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
-        eps = self.eval_epsilon if evaluation else self.epsilon_of(option)
+        eps = self.min_epsilon if evaluation else self.epsilon_of(option)
         return OptionChoice(option, head_of(option), s, start, preds, goal, eps, bool(evaluation))
 
     # ---------------------------------------------------------------- learning
