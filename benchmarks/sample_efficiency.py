@@ -11,6 +11,8 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
   (``../shared/reference/original-daqn-maps/full_mr_map.txt`` + ``full_mr_map_abs.txt`` via
   ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
   code's own log: all 24 rooms and evaluation 1.00 at 3.25M steps, under ``eval=original``).
+* ``four_rooms_steady``: the evaluation-dip testbed, Four Rooms (original map) evaluated at L0
+  epsilon 0.001, 0.5M frames: ``agent=daqn`` against a wider action gap.
 * ``ablation``: the components of ``agent=daqn`` on the original map, 2M frames: the full recipe and
   the recipe minus each component (``--seeds 0,1``).
 
@@ -111,6 +113,16 @@ def experiments() -> dict[str, Experiment]:
                                           ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
                                           tuple(a for a in TOY_MR_AGENTS if a[0] in ("daqn", "daqn_paper")), 200_000,
                                           "evaluation >= 0.9 within 100k frames on 3/3 seeds"),
+        # the evaluation-dip testbed: Four Rooms at the original protocol's L0 epsilon (0.001), where a
+        # head that bumps a wall greedily is not freed by random steps; the recipe against a wider
+        # action gap (advantage learning alpha 0.9, Bellemare et al. 2016's Atari value)
+        "four_rooms_steady": Experiment("four_rooms_steady",
+                                        ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
+                                        (("daqn", ("agent=daqn",)),
+                                         ("daqn_gap09", ("agent=daqn", "agent.name=daqn_gap09",
+                                                         "agent.learner.action_gap=0.9"))), 500_000,
+                                        "no evaluation below 0.9 after the first >= 0.95 (eval epsilon 0.001)",
+                                        extra=("eval.epsilon=0.001",)),
         "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,
                                "which components earn their place: rooms and evaluation at 1M and 2M, 2 seeds each",
                                protocol="original"),
