@@ -89,7 +89,7 @@ def test_rows_overwritten_since_the_rebuild_are_not_replayed():
     collector = agent.make_collector(agent.collector.env, 100, 600)
     for batch in collector:  # overwrite the whole small buffer, without the updates that rebuild
         agent.replay.extend(tag_l1_states(batch, agent.planner.model))
-    success._table, success._calls = stale, 1  # no rebuild at the next call: _pick draws from the stale index
+    success._table, success._calls = stale, 1  # no rebuild at the next call: sample draws from the stale index
     kept = []
     for _ in range(10):
         before = success.drawn

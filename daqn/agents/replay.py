@@ -553,17 +553,13 @@ class OptionReplayBuffer(TensorDictReplayBuffer):
             return super().sample(bs, return_info, include_info, **kwargs)
         if include_index is not None:
             include_index = torch.as_tensor(include_index, dtype=torch.int64).reshape(-1)
-        head = 0 if not given else (include.shape[0] if include is not None else include_index.numel())
-        if head > bs:
-            raise ValueError(f"OptionReplayBuffer.sample: {head} included rows exceed the batch of {bs}")
+        n_included = include.shape[0] if include is not None else (0 if include_index is None else include_index.numel())
+        if n_included > bs:
+            raise ValueError(f"OptionReplayBuffer.sample: {n_included} included rows exceed the batch of {bs}")
+        head = n_included if include is not None else 0  # rows read before the draw
         rows = chains = None
-        if include_index is not None:
-            self.sampler.sample(self.storage, bs, prefix=include_index)
-            index, rows, chains = self.sampler.last_draw
-            rows.set("index", index)
-            head = 0  # read with the draw
-        elif bs > head:
-            self.sampler.sample(self.storage, bs - head)
+        if bs > head:  # include_index rows are read with the draw, as its first rows
+            self.sampler.sample(self.storage, bs - head, prefix=include_index)
             index, rows, chains = self.sampler.last_draw
             rows.set("index", index)
         if head:
