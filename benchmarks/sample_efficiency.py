@@ -12,7 +12,8 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
   ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
   code's own log: all 24 rooms and evaluation 1.00 at 3.25M steps, under ``eval=original``).
 * ``four_rooms_steady``: the evaluation-dip testbed, Four Rooms (original map) evaluated at L0
-  epsilon 0.001, 0.5M frames: ``agent=daqn`` against a wider action gap.
+  epsilon 0.001, 0.5M frames: ``agent=daqn`` against the same recipe with an L0 that may repeat
+  an action that changed nothing (``agent.acting=epsilon_greedy``).
 * ``ablation``: the components of ``agent=daqn`` on the original map, 2M frames: the full recipe and
   the recipe minus each component (``--seeds 0,1``).
 
@@ -119,8 +120,8 @@ def experiments() -> dict[str, Experiment]:
         "four_rooms_steady": Experiment("four_rooms_steady",
                                         ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
                                         (("daqn", ("agent=daqn",)),
-                                         ("daqn_gap09", ("agent=daqn", "agent.name=daqn_gap09",
-                                                         "agent.learner.action_gap=0.9"))), 500_000,
+                                         ("daqn_repeats", ("agent=daqn", "agent.name=daqn_repeats",
+                                                           "agent.acting=epsilon_greedy"))), 500_000,
                                         "no evaluation below 0.9 after the first >= 0.95 (eval epsilon 0.001)",
                                         extra=("eval.epsilon=0.001",)),
         "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,

@@ -120,6 +120,9 @@ class DAQNAgentConfig:
     # share of each L0 batch drawn from runs that reached a known option's goal, one (start state,
     # goal) pair at a time (daqn/agents/success_replay.py); 0 = the paper
     success_fraction: float = 0.0
+    # how L0 picks its action from the Q-values: "epsilon_greedy" (the paper) or "no_repeat" (the
+    # best action that has not already left this observation unchanged, daqn/envs/repeat_guard.py)
+    acting: str = "epsilon_greedy"
 
 
 @dataclass

@@ -55,7 +55,7 @@ def option_ends(batch):
 def test_env_declares_the_option_keys_and_keeps_the_no_planner_semantics():
     env = make_env("four_rooms", seed=0, step_cap=3)
     check_env_specs(env)
-    assert isinstance(env.transform[-1], OptionKeysTransform)
+    assert any(isinstance(t, OptionKeysTransform) for t in env.transform)
     for key in OPTION_KEYS:  # state keys (ParallelEnv ships them to workers) and observations (step_mdp)
         assert key in env.full_state_spec.keys() and key in env.full_observation_spec.keys()
     td = env.reset()

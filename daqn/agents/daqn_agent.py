@@ -38,7 +38,8 @@ class DAQNAgent:
 
     def __init__(self, env, device, seed: int, name: str = "daqn", l0: str = "dqn", planner=None,
                  network=None, replay=None, optim=None, learner=None,
-                 relabel_fraction: float = 0.0, success_fraction: float = 0.0, _target_: str | None = None):
+                 relabel_fraction: float = 0.0, success_fraction: float = 0.0, acting: str = "epsilon_greedy",
+                 _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
         if network.head_init not in HEAD_INITS:
@@ -61,7 +62,7 @@ class DAQNAgent:
             self.skills = OracleSkills(env, seed)
         else:
             self.skills = LearnedSkills(env, self.planner, self.device, seed, network, replay, optim, learner,
-                                        planner.min_epsilon, relabel_fraction, success_fraction)
+                                        planner.min_epsilon, relabel_fraction, success_fraction, acting)
         self.l0_policy = self.skills.policy
         self.planner_policy = PlannerPolicy(self.planner)
         self.policy = Sequence(self.planner_policy, self.l0_policy)

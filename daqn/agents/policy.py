@@ -104,7 +104,7 @@ def _is_standard_layout(modules) -> bool:
     q_module, greedy, explore = modules
     return (type(q_module) is TensorDictModule and isinstance(q_module.module, MultiHeadQNet)
             and len(q_module.in_keys) == 2 and len(q_module.out_keys) == 1
-            and type(greedy) is QValueModule and greedy.action_mask_key is None
+            and type(greedy) is QValueModule
             and greedy.action_space == "categorical" and len(greedy.out_keys) == 3
             and greedy.out_keys[1] == q_module.out_keys[0] and isinstance(explore, OptionEpsilonGreedy)
             and explore.action_key == greedy.out_keys[0])
@@ -116,9 +116,9 @@ class OptionGreedyPolicy(TensorDictSequential):
     Why: the policy runs once per env step with a batch of one, where the key bookkeeping of
     the three TensorDict modules costs more than the Q network itself. For a plain ``TensorDict``
     input (no ``tensordict_out``, no action mask, categorical actions, a ``MultiHeadQNet``) the
-    forward calls the network, takes the argmax and the chosen value like ``QValueModule`` and
-    runs the epsilon-greedy step: the same numbers and keys. Anything else takes the
-    ``TensorDictSequential`` path.
+    forward calls the network, masks it (``QValueModule``'s ``action_mask_key``, if set), takes the
+    argmax and the chosen value like ``QValueModule`` and runs the epsilon-greedy step: the same
+    numbers and keys. Anything else takes the ``TensorDictSequential`` path.
     """
 
     def _direct_path_ok(self, tensordict) -> bool:
@@ -145,6 +145,11 @@ class OptionGreedyPolicy(TensorDictSequential):
         if obs is None or option is None:  # let the TensorDict modules raise their usual error
             return super().forward(tensordict)
         action_value = q_module.module(obs, option)
+        if greedy.action_mask_key is not None:
+            mask = tensordict.get(greedy.action_mask_key, None)
+            if mask is None:
+                return super().forward(tensordict)
+            action_value = torch.where(mask, action_value, torch.finfo(action_value.dtype).min)
         action = torch.argmax(action_value, dim=-1).to(torch.long)
         chosen = action_value.gather(-1, action.unsqueeze(-1))
         action_key, value_key, chosen_key = greedy.out_keys
@@ -157,16 +162,18 @@ def make_policy(
     action_spec: TensorSpec,
     epsilon_key: NestedKey = "epsilon",
     generator: torch.Generator | None = None,
+    action_mask_key: NestedKey | None = None,
 ) -> OptionGreedyPolicy:
     """Q module -> greedy action (``QValueModule``) -> per-sample epsilon-greedy.
 
-    Reads ``observation``, ``head``, ``epsilon``; writes ``action_value``, ``action`` (int64
-    index) and ``chosen_action_value``.
+    Reads ``observation``, ``head``, ``epsilon`` (and ``action_mask_key``, if given: the greedy
+    action is the best allowed one, daqn/agents/repeat_guard.py); writes ``action_value``,
+    ``action`` (int64 index) and ``chosen_action_value``.
 
     Example:
         >>> from daqn.agents.qnet import GridMLP, make_q_module
         >>> policy = make_policy(make_q_module(GridMLP((6, 5, 5)), 4), Categorical(4))
     """
-    greedy = QValueModule(spec=action_spec, action_value_key="action_value")
+    greedy = QValueModule(spec=action_spec, action_value_key="action_value", action_mask_key=action_mask_key)
     explore = OptionEpsilonGreedy(action_spec, epsilon_key=epsilon_key, generator=generator)
     return OptionGreedyPolicy(q_module, greedy, explore)

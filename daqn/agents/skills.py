@@ -20,6 +20,7 @@ from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, L1StateTags, OptionRelabeler
 from daqn.agents.success_replay import SuccessReplay
+from daqn.envs.repeat_guard import ACTINGS, MASK_KEY, ensure_repeat_guard
 from daqn.planner.module import Sequence
 from daqn.planner.planner import EXPLORE_HEAD, RMaxPlanner, head_of, heads_needed
 
@@ -93,15 +94,27 @@ class LearnedSkills:
         network, replay, optim, learner: the agent's config nodes.
         min_epsilon: evaluation epsilon cap's default (``agent.planner.min_epsilon``).
         relabel_fraction, success_fraction: the recipe's shares of relabelled and successful rows.
+        acting: ``"epsilon_greedy"`` (the paper) or ``"no_repeat"``: the greedy action is the best
+            one not already tried from this observation without changing it (the env's
+            ``action_mask``, daqn/envs/repeat_guard.py; added to ``env`` if it lacks one).
     """
 
     def __init__(self, env, planner: RMaxPlanner, device, seed: int, network, replay, optim, learner,
-                 min_epsilon: float, relabel_fraction: float = 0.0, success_fraction: float = 0.0):
+                 min_epsilon: float, relabel_fraction: float = 0.0, success_fraction: float = 0.0,
+                 acting: str = "epsilon_greedy"):
+        if acting not in ACTINGS:
+            raise ValueError(f"agent.acting={acting!r} is unknown; choose one of {', '.join(ACTINGS)}")
+        self.acting = acting
+        mask_key = None
+        if acting == "no_repeat":
+            ensure_repeat_guard(env)
+            mask_key = MASK_KEY
         q = make_q_module(make_trunk(observation_shape(env), network.hidden),
                           int(action_spec(env).space.n), capacity=network.head_capacity).to(device)
         self.qnet = q.module
-        greedy = DevicePolicy(make_policy(q, action_spec(env)), device,
-                              in_keys=["observation", "head", "epsilon"], out_keys=["action"])
+        greedy = DevicePolicy(make_policy(q, action_spec(env), action_mask_key=mask_key), device,
+                              in_keys=["observation", "head", "epsilon", *([mask_key] if mask_key else [])],
+                              out_keys=["action"])
         self.eval_epsilon = EvalEpsilon(min_epsilon)
         self.relabel = None
         if relabel_fraction:  # the relabeler rejects a fraction outside [0, 1]
@@ -123,7 +136,13 @@ class LearnedSkills:
         # a multi-process collector's workers: heads for their planner copy's options, no learner
         self.worker_policy = lambda worker_planner: Sequence(HeadAllocator(worker_planner, self.qnet), greedy)
         eval_heads = HeadAllocator(planner, self.qnet)
-        self.eval_policy_for = lambda eval_env: Sequence(eval_heads, self.eval_epsilon, greedy)
+
+        def eval_policy_for(eval_env):
+            if mask_key is not None:
+                ensure_repeat_guard(eval_env)
+            return Sequence(eval_heads, self.eval_epsilon, greedy)
+
+        self.eval_policy_for = eval_policy_for
 
     @property
     def loss(self):

@@ -24,6 +24,7 @@ from torchrl.envs.gym_like import default_info_dict_reader
 from daqn.abstraction.option_keys import OptionKeysTransform
 from daqn.abstraction.option_signal import OptionSignalTransform
 from daqn.abstraction.transform import AbstractStateTransform
+from daqn.envs.repeat_guard import RepeatGuard
 from daqn.fast_paths import fast_set
 
 __all__ = ["make_env", "wrap_with_abstraction", "resolve_projection", "ENV_NAMES"]
@@ -188,6 +189,8 @@ def _grid_env(name, seed=None, device=None, step_cap=500, abstraction=None, use_
     projection = resolve_projection(abstraction, base.unwrapped, default=default)
     extra = {} if "lives" in projection.info_keys else {"lives": Unbounded((), dtype=torch.int64)}
     env = wrap_with_abstraction(base, projection, step_cap=step_cap, extra_info_keys=extra, lives_key="lives")
+    # a deterministic grid: an action that changed nothing will change nothing again (agent.acting)
+    env.append_transform(RepeatGuard(int(env.action_spec.space.n)))
     if seed is not None:
         env.set_seed(seed)
     return env
