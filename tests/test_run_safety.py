@@ -165,6 +165,16 @@ def test_an_error_in_the_loop_saves_a_last_checkpoint_and_resumes(tmp_path, monk
     assert summary["frames"] >= 900 and frames == sorted(set(frames))
 
 
+@pytest.mark.parametrize("agent", ["daqn", "ddqn"])
+def test_resuming_a_finished_run_trains_no_further(tmp_path, agent):
+    # the baselines once mapped "no frames left" to "no end": a finished 1M run resumed ran on
+    first = run(config("total_frames=600", f"agent={agent}"), tmp_path)
+    rows = read_metrics(tmp_path)
+    again = run(config("total_frames=600", f"agent={agent}", "resume=true"), tmp_path)
+    assert again["frames"] == first["frames"] and read_metrics(tmp_path) == rows
+    assert load(tmp_path / "checkpoint.pt")["frames"] == first["frames"]
+
+
 def test_user_errors_end_with_one_line_and_no_traceback(run_copy):
     before = snapshot(run_copy)
     proc = subprocess.run(train_cmd(*QUICK, "total_frames=900", "seed=7", "resume=true", f"hydra.run.dir={run_copy}"),

@@ -94,9 +94,10 @@ class DDQNAgent:
 
     # -- the loop's interface ---------------------------------------------------------------
     def make_collector(self, env, frames_per_batch: int, total_frames: int):
+        """A stock ``Collector`` over ``policy`` (``total_frames``: -1 no end, 0 nothing: a resumed
+        run that is already finished)."""
         # the policy is not recurrent: no InitTracker / primer (TorchRL 0.16 would add one by default)
-        self.collector = Collector(env, self.policy, frames_per_batch=frames_per_batch,
-                                   total_frames=total_frames if total_frames > 0 else -1,
+        self.collector = Collector(env, self.policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
                                    auto_register_policy_transforms=False)
         return self.collector
 
