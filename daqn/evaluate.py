@@ -26,14 +26,22 @@ def protocols() -> list[str]:
     return sorted(p.stem for p in CONF_EVAL_DIR.glob("*.yaml"))
 
 
-def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu"):
+def add_acting_argument(parser: argparse.ArgumentParser) -> None:
+    from daqn.envs.repeat_guard import ACTINGS
+
+    parser.add_argument("--acting", choices=ACTINGS, default=None,
+                        help="how L0 picks its action (default: as the run did, its agent.acting)")
+
+
+def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu", acting: str | None = None):
     """The run's agent, rebuilt on ``env`` from ``cfg`` (its config as ``saved_run_config``
     completes it) and loaded without its replay (a one-slot buffer: the tools act, they do not
-    train)."""
+    train); ``acting`` replaces the run's ``agent.acting`` (how its L0 would do under the other)."""
     from hydra.utils import instantiate
 
+    extra = {"acting": acting} if acting is not None else {}
     agent = instantiate(cfg.agent, env=env, device=device, seed=int(cfg.get("seed", 0)),
-                        _recursive_=False, replay={**cfg.agent.replay, "capacity": 1})
+                        _recursive_=False, replay={**cfg.agent.replay, "capacity": 1}, **extra)
     state = dict(ckpt["agent"])
     state.pop("replay", None)
     agent.load_state_dict(state)
@@ -41,9 +49,10 @@ def agent_from_checkpoint(ckpt: dict, cfg, env, device: str = "cpu"):
 
 
 def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | None = None,
-                        max_episode_steps: int | None = None) -> dict:
+                        max_episode_steps: int | None = None, acting: str | None = None) -> dict:
     """``agent.evaluate`` of a loaded checkpoint for ``frames`` env frames, evaluation episodes cut
-    at ``max_episode_steps`` agent steps (None: the env's own limit); the report as a dict."""
+    at ``max_episode_steps`` agent steps (None: the env's own limit), L0 acting as ``acting``
+    (None: as the run did); the report as a dict."""
     from hydra.utils import instantiate
 
     from daqn.config import saved_run_config
@@ -56,7 +65,7 @@ def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | Non
     env = instantiate(cfg.env, seed=0, _recursive_=False)
     eval_env = instantiate(cfg.env, seed=seed, _recursive_=False, **eval_episode_limit(cfg.env, max_episode_steps))
     try:
-        agent = agent_from_checkpoint(ckpt, cfg, env)
+        agent = agent_from_checkpoint(ckpt, cfg, env, acting=acting)
         steps = max(frames // int(cfg.env.get("frame_skip", 1)), 1)
         report: dict = {}
         mean = agent.evaluate(eval_env, steps, epsilon, report=report)
@@ -65,7 +74,7 @@ def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | Non
         eval_env.close()
     returns = report.pop("returns")
     return {"frames_trained": ckpt.get("frames"), "epsilon": epsilon, "eval_frames": frames,
-            "max_episode_steps": max_episode_steps, "eval_seed": seed,
+            "max_episode_steps": max_episode_steps, "eval_seed": seed, "acting": getattr(agent.skills, "acting", None),
             "mean_return": mean, "episodes": len(returns),
             "returns": {f"{r:g}": n for r, n in sorted(Counter(returns).items())}, **report}
 
@@ -83,6 +92,7 @@ def main(argv=None) -> dict:
                         help="cut evaluation episodes after this many agent steps (default: the env's limit)")
     parser.add_argument("--seed", type=int, default=None,
                         help="evaluation env seed (default: the one the run's own evaluations use)")
+    add_acting_argument(parser)
     args = parser.parse_args(argv)
     chosen = {"epsilon": 0.01, "frames": 20_000, "max_episode_steps": None}
     if args.protocol:
@@ -99,7 +109,8 @@ def main(argv=None) -> dict:
     if "config" not in ckpt or "agent" not in ckpt:
         parser.error(f"{path} is not a daqn-train checkpoint (no config or agent state)")
     report = {"checkpoint": str(path), "protocol": args.protocol,
-              **evaluate_checkpoint(ckpt, chosen["frames"], chosen["epsilon"], args.seed, chosen["max_episode_steps"])}
+              **evaluate_checkpoint(ckpt, chosen["frames"], chosen["epsilon"], args.seed, chosen["max_episode_steps"],
+                                  args.acting)}
     print(json.dumps(report))
     return report
 

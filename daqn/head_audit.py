@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from daqn.envs.gridworld.maps import DOOR, KEY, TRAP
+from daqn.envs.repeat_guard import next_mask
 from daqn.planner.oracle import gym_envs_of
 from daqn.planner.planner import head_of
 
@@ -45,8 +46,11 @@ def start_cells(grid_env, projection, abstract) -> list:
 
 
 def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps: int,
-            epsilon: float = 0.0, rng: np.random.Generator | None = None) -> tuple[str, int]:
-    """Run of ``head`` from ``state`` (a random action with probability ``epsilon``, else greedy).
+            epsilon: float = 0.0, rng: np.random.Generator | None = None,
+            no_repeat: bool = False) -> tuple[str, int]:
+    """Run of ``head`` from ``state`` (a random action with probability ``epsilon``, else greedy;
+    ``no_repeat``: greedy over the actions that have not already left this observation unchanged,
+    as ``agent.acting=no_repeat`` acts).
 
     Returns how it ended ('goal', 'other', 'died' or 'timeout') and the steps it took.
     """
@@ -54,12 +58,19 @@ def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps
     grid_env.set_state(state)
     start = tuple(int(v) for v in projection.abstract_of(grid_env.current_info()))
     option = torch.tensor([head])
+    obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
+    allowed = None
     for step in range(1, max_steps + 1):
-        obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
         with torch.no_grad():
             q = qnet(obs, option)
+        if allowed is None:
+            allowed = torch.ones_like(q, dtype=torch.bool)
+        if no_repeat:
+            q = torch.where(allowed, q, torch.finfo(q.dtype).min)
         action = int(rng.integers(q.shape[-1])) if epsilon and rng.random() < epsilon else int(q.argmax(-1))
         _, _, terminated, _, info = grid_env.step(action)
+        before, obs = obs, torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
+        allowed = next_mask(allowed, torch.tensor([action]), torch.tensor([torch.equal(before, obs)]))
         now = tuple(int(v) for v in projection.abstract_of(info))
         if now == goal:
             return "goal", step
@@ -76,9 +87,11 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
 
     ``epsilon=0`` is the strict greedy audit; the evaluation runs that set success rates act at
     the planner's ``min_epsilon`` for up to the 500-step option budget, which frees a head that
-    greedily bumps into a wall for ever (``--epsilon 0.01 --max-steps 500`` audits that way).
+    greedily bumps into a wall for ever (``--epsilon 0.01 --max-steps 500`` audits that way). A
+    run's heads act as its agent does: under ``agent.acting=no_repeat`` a bump is not repeated.
     """
     rng = np.random.default_rng(seed)
+    no_repeat = getattr(agent.skills, "acting", None) == "no_repeat"
     grid_env = gym_envs_of(env)[0]
     projection = env.projection
     model = agent.planner.model
@@ -98,7 +111,8 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
                 goal = model.goal_of(s, o)
                 reached = 0
                 for state in cells_of[s]:
-                    end, steps = rollout(grid_env, projection, qnet, head_of(o), state, goal, max_steps, epsilon, rng)
+                    end, steps = rollout(grid_env, projection, qnet, head_of(o), state, goal, max_steps, epsilon, rng,
+                                         no_repeat)
                     outcomes[end] += 1
                     if end == "goal":
                         goal_steps.append(steps)
@@ -118,12 +132,14 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
     finally:
         qnet.train(was_training)
     rated = [p["success"] for p in per_option if p["success"] is not None]
-    return {"epsilon": epsilon, "max_steps": max_steps, "options_audited": len(per_option),
+    return {"epsilon": epsilon, "max_steps": max_steps, "no_repeat": no_repeat, "options_audited": len(per_option),
             "mean_success": float(np.mean(rated)) if rated else None,
             "options": sorted(per_option, key=lambda p: (p["success"] is None, p["success"]))}
 
 
 def main(argv=None) -> dict:
+    from daqn.evaluate import add_acting_argument
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("path", help="a run directory or its checkpoint.pt")
     parser.add_argument("--min-tries", type=int, default=100, help="audit options tried at least this often")
@@ -131,6 +147,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--epsilon", type=float, default=0.0,
                         help="random-action probability (0 = greedy; evaluation runs use the planner's min_epsilon)")
     parser.add_argument("--max-listed", type=int, default=20, help="options listed at most (weakest first)")
+    add_acting_argument(parser)
     args = parser.parse_args(argv)
     if not 0.0 <= args.epsilon <= 1.0 or args.max_steps < 1:
         parser.error(f"need 0 <= --epsilon <= 1 and --max-steps >= 1 (got {args.epsilon}, {args.max_steps})")
@@ -146,7 +163,7 @@ def main(argv=None) -> dict:
         parser.error(f"{path} is not a learned-L0 DAQN run (agent.l0=dqn)")
     env = instantiate(cfg.env, seed=0, _recursive_=False)
     try:
-        report = audit_heads(agent_from_checkpoint(ckpt, cfg, env), env, args.min_tries, args.max_steps,
+        report = audit_heads(agent_from_checkpoint(ckpt, cfg, env, acting=args.acting), env, args.min_tries, args.max_steps,
                              args.epsilon)
     finally:
         env.close()

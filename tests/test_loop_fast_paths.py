@@ -92,10 +92,11 @@ def test_weight_decay_disables_the_narrowed_step():
     assert DQNLearner(loss, opt)._head_params == []
 
 
-def test_direct_policy_path_matches_the_sequential_path():
+@pytest.mark.parametrize("mask_key", [None, "action_mask"])
+def test_direct_policy_path_matches_the_sequential_path(mask_key):
     q = _q()
-    fast = make_policy(q, Categorical(4), generator=torch.Generator().manual_seed(1))
-    slow = make_policy(q, Categorical(4), generator=torch.Generator().manual_seed(1))
+    fast = make_policy(q, Categorical(4), generator=torch.Generator().manual_seed(1), action_mask_key=mask_key)
+    slow = make_policy(q, Categorical(4), generator=torch.Generator().manual_seed(1), action_mask_key=mask_key)
     assert isinstance(fast, OptionGreedyPolicy) and isinstance(fast, TensorDictSequential)
     for shape in ([], [5]):
         for i in range(10):
@@ -103,6 +104,9 @@ def test_direct_policy_path_matches_the_sequential_path():
             td = TensorDict(observation=torch.randint(0, 2, (*shape, *OBS), generator=g, dtype=torch.uint8),
                             head=torch.randint(0, 3, shape, generator=g), epsilon=torch.full(shape, 0.5),
                             batch_size=shape)
+            if mask_key:  # the repeat guard's mask: some actions ruled out, never all
+                mask = torch.rand(*shape, 4, generator=g) < 0.6
+                td[mask_key] = mask | ~mask.any(-1, keepdim=True)
             a, b = fast(td.clone()), TensorDictSequential.forward(slow, td.clone())
             assert set(a.keys()) == set(b.keys()) >= {"action", "action_value", "chosen_action_value"}
             for key in a.keys():

@@ -127,6 +127,9 @@ def test_evaluate_replays_a_checkpoint_under_the_asked_protocol(finished_run):
     again = json.loads(evaluate_cli(run_dir, "--epsilon", "0", "--frames", "400", "--seed", "7")
                        .stdout.strip().splitlines()[-1])
     assert again == report  # the same checkpoint, seed and protocol: the same evaluation
+    assert report["acting"] == "no_repeat"  # agent=daqn on a grid world; --acting asks for the other
+    other = evaluate_cli(run_dir, "--epsilon", "0", "--frames", "400", "--seed", "7", "--acting", "epsilon_greedy")
+    assert json.loads(other.stdout.strip().splitlines()[-1])["acting"] == "epsilon_greedy"
     for bad, named in ((["--epsilon", "1.5"], "--epsilon"), (["--frames", "0"], "--frames")):
         proc = evaluate_cli(run_dir, *bad)
         assert proc.returncode != 0 and named in proc.stderr

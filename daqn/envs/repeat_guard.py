@@ -26,11 +26,21 @@ from torchrl.envs import EnvBase, Transform, TransformedEnv
 
 from daqn.errors import ConfigError
 
-__all__ = ["RepeatGuard", "ensure_repeat_guard", "MASK_KEY", "ACTINGS"]
+__all__ = ["RepeatGuard", "ensure_repeat_guard", "next_mask", "MASK_KEY", "ACTINGS"]
 
 MASK_KEY = "action_mask"
 #: ``agent.acting``: how L0 picks its action from the Q-values
 ACTINGS = ("epsilon_greedy", "no_repeat")
+
+
+def next_mask(allowed: torch.Tensor, action: torch.Tensor, unchanged: torch.Tensor) -> torch.Tensor:
+    """The mask after ``action`` (shape batch) from a state whose mask was ``allowed`` (batch + [n]):
+    all allowed where the observation changed, else ``allowed`` without ``action`` (all allowed
+    again once nothing is left)."""
+    tried = allowed.clone()
+    tried.scatter_(-1, action.long().unsqueeze(-1), False)
+    tried |= ~tried.any(-1, keepdim=True)
+    return torch.where(unchanged.unsqueeze(-1), tried, torch.ones_like(tried))
 
 
 class RepeatGuard(Transform):
@@ -81,12 +91,7 @@ class RepeatGuard(Transform):
         if allowed is None:
             allowed = self._all_allowed(batch)
         unchanged = (before == after).reshape(*batch, -1).all(-1)
-        action = action.reshape(batch).long()
-        tried = allowed.clone()
-        tried.scatter_(-1, action.unsqueeze(-1), False)
-        tried |= ~tried.any(-1, keepdim=True)  # every action changed nothing: allow them all again
-        mask = torch.where(unchanged.unsqueeze(-1), tried, torch.ones_like(tried))
-        next_tensordict.set(self.mask_key, mask)
+        next_tensordict.set(self.mask_key, next_mask(allowed, action.reshape(batch), unchanged))
         return next_tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
