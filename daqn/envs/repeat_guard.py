@@ -88,10 +88,20 @@ class RepeatGuard(Transform):
                            f"(it compares the observation before and after the action)")
         batch = next_tensordict.batch_size
         allowed = tensordict.get(self.mask_key, None)
-        if allowed is None:
-            allowed = self._all_allowed(batch)
-        unchanged = (before == after).reshape(*batch, -1).all(-1)
-        next_tensordict.set(self.mask_key, next_mask(allowed, action.reshape(batch), unchanged))
+        if not batch:  # one env: almost every step moves, and then one comparison is all it costs
+            if allowed is None or not torch.equal(before, after):
+                mask = torch.ones(self.num_actions, dtype=torch.bool, device=after.device)
+            else:
+                mask = allowed.clone()
+                mask[int(action)] = False
+                if not mask.any():
+                    mask.fill_(True)
+        else:
+            if allowed is None:
+                allowed = self._all_allowed(batch)
+            unchanged = (before == after).reshape(*batch, -1).all(-1)
+            mask = next_mask(allowed, action.reshape(batch), unchanged)
+        next_tensordict.set(self.mask_key, mask)
         return next_tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
