@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from daqn.envs.gridworld.maps import DOOR, KEY, TRAP
-from daqn.envs.repeat_guard import next_mask
+from daqn.envs.repeat_guard import RunMemory
 from daqn.planner.oracle import gym_envs_of
 from daqn.planner.planner import head_of
 
@@ -49,8 +49,8 @@ def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps
             epsilon: float = 0.0, rng: np.random.Generator | None = None,
             no_repeat: bool = False) -> tuple[str, int]:
     """Run of ``head`` from ``state`` (a random action with probability ``epsilon``, else greedy;
-    ``no_repeat``: greedy over the actions that have not already left this observation unchanged,
-    as ``agent.acting=no_repeat`` acts).
+    ``no_repeat``: greedy over the actions taken least often from this cell in the run, as
+    ``agent.acting=no_repeat`` acts).
 
     Returns how it ended ('goal', 'other', 'died' or 'timeout') and the steps it took.
     """
@@ -58,19 +58,17 @@ def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps
     grid_env.set_state(state)
     start = tuple(int(v) for v in projection.abstract_of(grid_env.current_info()))
     option = torch.tensor([head])
-    obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
-    allowed = None
+    memory = None
     for step in range(1, max_steps + 1):
+        obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
         with torch.no_grad():
             q = qnet(obs, option)
-        if allowed is None:
-            allowed = torch.ones_like(q, dtype=torch.bool)
-        if no_repeat:
-            q = torch.where(allowed, q, torch.finfo(q.dtype).min)
+        memory = memory or RunMemory(q.shape[-1])
+        if no_repeat and (allowed := memory.allowed(obs)) is not None:
+            q = torch.where(torch.tensor(allowed), q, torch.finfo(q.dtype).min)
         action = int(rng.integers(q.shape[-1])) if epsilon and rng.random() < epsilon else int(q.argmax(-1))
+        memory.record(obs, action)
         _, _, terminated, _, info = grid_env.step(action)
-        before, obs = obs, torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
-        allowed = next_mask(allowed, torch.tensor([action]), torch.tensor([torch.equal(before, obs)]))
         now = tuple(int(v) for v in projection.abstract_of(info))
         if now == goal:
             return "goal", step

@@ -35,20 +35,18 @@ def test_greedy_wall_bump_times_out_and_epsilon_escapes_it():
         env.close()
 
 
-def test_the_no_repeat_audit_leaves_the_wall_the_greedy_one_presses():
+def test_the_no_repeat_audit_walks_on_where_the_greedy_one_presses_the_wall():
     env = make_env("four_rooms", seed=0)
     try:
         env.reset()
         grid, projection = gym_envs_of(env)[0], env.projection
         here = tuple(int(v) for v in projection.abstract_of(grid.current_info()))
-        # 'up' is a wall, 'right' a move: always_up's next best action after the mask
-        stuck = next(c for c in start_cells(grid, projection, here)
-                     if grid.transition(c, 0)[0][1:3] == (c.x, c.y) and grid.transition(c, 1)[0][1:3] != (c.x, c.y))
+        stuck = next(c for c in start_cells(grid, projection, here) if grid.transition(c, 0)[0][1:3] == (c.x, c.y))
         goal = (-1,) * len(here)
-        ends = {}
-        for no_repeat in (False, True):
-            assert rollout(grid, projection, always_up, 1, stuck, goal, 50, no_repeat=no_repeat) == ("timeout", 50)
-            ends[no_repeat] = tuple(int(v) for v in grid.current_info()["cell"])
-        assert ends[False] == (stuck.x, stuck.y) != ends[True]
+        assert rollout(grid, projection, always_up, 1, stuck, goal, 500) == ("timeout", 500)
+        assert tuple(int(v) for v in grid.current_info()["cell"]) == (stuck.x, stuck.y)
+        # trying each cell's actions in turn, the same head walks through the room and out of it
+        end, steps = rollout(grid, projection, always_up, 1, stuck, goal, 500, no_repeat=True)
+        assert end == "other" and steps < 500
     finally:
         env.close()

@@ -10,8 +10,14 @@ from daqn.agents.qnet import GridMLP, make_q_module
 from daqn.envs.factory import make_env
 from daqn.envs.repeat_guard import MASK_KEY, RepeatGuard, ensure_repeat_guard
 from daqn.errors import ConfigError
+from daqn.planner.planner import EXPLORE
 
 UP, RIGHT, DOWN, LEFT = range(4)
+
+
+def start_option(td):
+    """The root keys of a running explore option: the env then counts option_steps (0 at its start)."""
+    return td.set("option_id", torch.tensor(EXPLORE)).set("option_steps", torch.tensor(0))
 
 
 def step(env, td, action):
@@ -20,41 +26,48 @@ def step(env, td, action):
     return env.step_mdp(td), moved
 
 
-def test_the_mask_holds_each_action_that_changed_nothing_until_the_observation_changes():
-    env = make_env("four_rooms", seed=0)  # the agent starts against the top wall
+def test_the_mask_allows_the_actions_tried_least_often_from_this_cell_in_this_run():
+    env = make_env("four_rooms", seed=0, step_cap=10_000)  # the agent starts against the top wall
     check_env_specs(env)
-    td = env.reset()
+    td = start_option(env.reset())
     assert td[MASK_KEY].all()
     td, moved = step(env, td, UP)
     assert not moved and td[MASK_KEY].tolist() == [False, True, True, True]
-    td, moved = step(env, td, UP)  # repeated anyway (a random action may): still ruled out
+    td, moved = step(env, td, UP)  # repeated anyway (a random action may): still the most tried
     assert not moved and td[MASK_KEY].tolist() == [False, True, True, True]
-    # random walking: a move clears the mask, a bump adds its action to those of the same cell
+    # a random walk against counts kept here: per cell, the actions tried least often are allowed
+    counts: dict = {td["observation"].numpy().tobytes(): [2, 0, 0, 0]}
     g, piled = torch.Generator().manual_seed(0), 0
     for _ in range(300):
-        before, action = td[MASK_KEY].clone(), int(torch.randint(4, (), generator=g))
+        action = int(torch.randint(4, (), generator=g))
+        counts.setdefault(td["observation"].numpy().tobytes(), [0] * 4)[action] += 1
         td, moved = step(env, td, action)
-        expected = torch.ones(4, dtype=torch.bool)
-        if not moved:
-            expected = before.clone()
-            expected[action] = False
-        assert torch.equal(td[MASK_KEY], expected if expected.any() else torch.ones(4, dtype=torch.bool))
+        here = counts.get(td["observation"].numpy().tobytes(), [0] * 4)
+        assert td[MASK_KEY].tolist() == [c == min(here) for c in here]
         piled += int((~td[MASK_KEY]).sum() >= 2)
-    assert piled > 0
+    assert piled > 0 and int(td["option_steps"]) == 302
+    # a new option run starts its counts afresh
+    td, _ = step(env, start_option(td), RIGHT)
+    assert td[MASK_KEY].all() or td[MASK_KEY].tolist() == [True, False, True, True]
     assert env.reset()[MASK_KEY].all()
 
 
 def test_the_mask_never_rules_out_every_action_and_resets_per_env():
     guard = RepeatGuard(2)
-    obs = torch.zeros(2, 3)
-    before = TensorDict(observation=obs, action=torch.tensor([0, 1]),
-                        action_mask=torch.tensor([[True, False], [True, True]]), batch_size=[2])
-    after = guard._step(before, TensorDict(observation=obs.clone(), batch_size=[2]))
-    # env 0 has now tried both actions in vain: both are allowed again; env 1 ruled out action 1
-    assert after[MASK_KEY].tolist() == [[True, True], [True, False]]
-    reset = guard._reset(TensorDict(_reset=torch.tensor([False, True]), action_mask=after[MASK_KEY],
+    obs, running = torch.zeros(2, 3), torch.ones(2, dtype=torch.long)
+    first = guard._step(TensorDict(observation=obs, action=torch.tensor([0, 1]), option_steps=running,
+                                   batch_size=[2]), TensorDict(observation=obs.clone(), batch_size=[2]))
+    assert first[MASK_KEY].tolist() == [[False, True], [True, False]]
+    second = guard._step(TensorDict(observation=obs, action=torch.tensor([1, 1]), option_steps=running,
+                                    batch_size=[2]), TensorDict(observation=obs.clone(), batch_size=[2]))
+    # env 0 has now tried both actions once: both allowed again; env 1 tried action 1 twice
+    assert second[MASK_KEY].tolist() == [[True, True], [True, False]]
+    reset = guard._reset(TensorDict(_reset=torch.tensor([False, True]), action_mask=second[MASK_KEY],
                                     batch_size=[2]), TensorDict(batch_size=[2]))
     assert reset[MASK_KEY].tolist() == [[True, True], [True, True]]
+    third = guard._step(TensorDict(observation=obs, action=torch.tensor([0, 0]), option_steps=running,
+                                   batch_size=[2]), TensorDict(observation=obs.clone(), batch_size=[2]))
+    assert third[MASK_KEY].tolist() == [[False, True], [False, True]]  # env 1's counts went with its reset
     with pytest.raises(ValueError, match="num_actions must be >= 1"):
         RepeatGuard(0)
     with pytest.raises(KeyError, match="RepeatGuard: the step has no"):
@@ -73,19 +86,20 @@ def wall_loving_policy(action_mask_key):
 
 
 @pytest.mark.parametrize("guarded", [False, True])
-def test_a_greedy_head_that_prefers_the_wall_presses_it_only_once_with_the_guard(guarded):
-    env = make_env("four_rooms", seed=0)
+def test_a_greedy_head_that_prefers_the_wall_walks_the_room_only_with_the_guard(guarded):
+    env = make_env("four_rooms", seed=0, step_cap=10_000)
     policy = wall_loving_policy(MASK_KEY if guarded else None)
-    td = env.reset().set("head", torch.tensor(0)).set("epsilon", torch.tensor(0.0))
-    still, longest = 0, 0
-    for _ in range(60):
+    td = start_option(env.reset()).set("head", torch.tensor(0)).set("epsilon", torch.tensor(0.0))
+    still, longest, cells = 0, 0, set()
+    for _ in range(200):
         out = env.step(policy(td))
         still = still + 1 if torch.equal(out["observation"], out["next", "observation"]) else 0
         longest = max(longest, still)
+        cells.add(out["next", "observation"].numpy().tobytes())
         td = env.step_mdp(out)
-    # without the guard it presses up into the wall for ever; with it, each bump happens once
-    # (a constant preference then walks to a corner and back: the guard breaks one-cell loops only)
-    assert (longest < 4) if guarded else longest == 60
+    # without the guard it presses up into the wall for ever; with it no action is repeated from a
+    # cell before the others, so a constant preference walks on through the room
+    assert ((longest < 4) and len(cells) > 10) if guarded else (longest == 200 and len(cells) == 1)
 
 
 def test_no_repeat_agents_read_the_mask_and_guard_the_envs_that_lack_it():
