@@ -126,20 +126,31 @@ class RepeatGuard(Transform):
             raise KeyError(f"RepeatGuard: the step has no {missing or [self.observation_key]!r} "
                            f"(it counts the actions taken from each observation)")
         batch = next_tensordict.batch_size
-        n = batch.numel()
         steps = tensordict.get(self.run_key, None)
-        steps = steps.reshape(n).tolist() if steps is not None else [1] * n
-        before, after, action = before.reshape(n, -1), after.reshape(n, -1), action.reshape(n).tolist()
-        mask = torch.ones(n, self.num_actions, dtype=torch.bool, device=after.device)
-        for i, memory in enumerate(self._memories(n)[:n]):
-            if steps[i] == 0:  # the first step of an option run
-                memory.clear()
-            memory.record(before[i], action[i])
-            allowed = memory.allowed(after[i])
-            if allowed is not None:
-                mask[i] = torch.tensor(allowed)
-        next_tensordict.set(self.mask_key, mask.reshape(*batch, self.num_actions))
+        if not batch:  # one env, every step: python scalars, no per-step tensor bookkeeping
+            allowed = self._advance(self._memories(1)[0], 1 if steps is None else int(steps), before,
+                                    int(action), after)
+            mask = torch.ones(self.num_actions, dtype=torch.bool, device=after.device) if allowed is None else \
+                torch.tensor(allowed, device=after.device)
+        else:
+            n = batch.numel()
+            steps = steps.reshape(n).tolist() if steps is not None else [1] * n
+            before, after, action = before.reshape(n, -1), after.reshape(n, -1), action.reshape(n).tolist()
+            mask = torch.ones(n, self.num_actions, dtype=torch.bool, device=after.device)
+            for i, memory in enumerate(self._memories(n)[:n]):
+                allowed = self._advance(memory, steps[i], before[i], action[i], after[i])
+                if allowed is not None:
+                    mask[i] = torch.tensor(allowed)
+            mask = mask.reshape(*batch, self.num_actions)
+        next_tensordict.set(self.mask_key, mask)
         return next_tensordict
+
+    @staticmethod
+    def _advance(memory: RunMemory, step: int, before, action: int, after) -> list[bool] | None:
+        if step == 0:  # the first step of an option run
+            memory.clear()
+        memory.record(before, action)
+        return memory.allowed(after)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape = (*observation_spec.shape, self.num_actions)
