@@ -121,7 +121,8 @@ class DAQNAgentConfig:
     # goal) pair at a time (daqn/agents/success_replay.py); 0 = the paper
     success_fraction: float = 0.0
     # how L0 picks its action from the Q-values: "epsilon_greedy" (the paper) or "no_repeat" (the
-    # best action that has not already left this observation unchanged, daqn/envs/repeat_guard.py)
+    # best of the actions tried least often from this observation in the option run: no greedy
+    # loops, daqn/envs/repeat_guard.py)
     acting: str = "epsilon_greedy"
 
 

@@ -1,4 +1,4 @@
-"""RepeatGuard and agent.acting=no_repeat: an action that changed nothing is not repeated greedily."""
+"""RepeatGuard and agent.acting=no_repeat: from a cell, the least tried actions first (no greedy loops)."""
 import pytest
 import torch
 from tensordict import TensorDict

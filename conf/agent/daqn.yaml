@@ -23,8 +23,9 @@ network:
   head_init: sibling    # a new option's head starts as the trained head of the same move elsewhere
 relabel_fraction: 0.5   # half of each batch replayed for another option of the same abstract state
 success_fraction: 0.25  # a quarter of each batch from runs that reached a known option's goal
-# the grid worlds' L0 does not repeat an action that left its observation unchanged (a wall bump):
-# the greedy loop behind the evaluation dips (daqn/envs/repeat_guard.py); Atari keeps epsilon-greedy
+# the grid worlds' L0 takes the best of the actions tried least often from its cell in the option
+# run: no greedy loop (a wall bump, two cells pointing at each other), the cause of the evaluation
+# dips (daqn/envs/repeat_guard.py); Atari keeps epsilon-greedy (not measured there)
 acting: "${per_env:${env.name}, {four_rooms: no_repeat, toy_mr: no_repeat}, epsilon_greedy}"
 replay:
   capacity: "${per_env:${env.name}, {four_rooms: 200000}, 1000000}"

@@ -115,7 +115,7 @@ class OptionGreedyPolicy(TensorDictSequential):
 
     Why: the policy runs once per env step with a batch of one, where the key bookkeeping of
     the three TensorDict modules costs more than the Q network itself. For a plain ``TensorDict``
-    input (no ``tensordict_out``, no action mask, categorical actions, a ``MultiHeadQNet``) the
+    input (no ``tensordict_out``, categorical actions, a ``MultiHeadQNet``) the
     forward calls the network, masks it (``QValueModule``'s ``action_mask_key``, if set), takes the
     argmax and the chosen value like ``QValueModule`` and runs the epsilon-greedy step: the same
     numbers and keys. Anything else takes the ``TensorDictSequential`` path.
@@ -167,7 +167,7 @@ def make_policy(
     """Q module -> greedy action (``QValueModule``) -> per-sample epsilon-greedy.
 
     Reads ``observation``, ``head``, ``epsilon`` (and ``action_mask_key``, if given: the greedy
-    action is the best allowed one, daqn/agents/repeat_guard.py); writes ``action_value``,
+    action is the best allowed one, daqn/envs/repeat_guard.py); writes ``action_value``,
     ``action`` (int64 index) and ``chosen_action_value``.
 
     Example:

@@ -95,7 +95,7 @@ class LearnedSkills:
         min_epsilon: evaluation epsilon cap's default (``agent.planner.min_epsilon``).
         relabel_fraction, success_fraction: the recipe's shares of relabelled and successful rows.
         acting: ``"epsilon_greedy"`` (the paper) or ``"no_repeat"``: the greedy action is the best
-            one not already tried from this observation without changing it (the env's
+            of those tried least often from this observation in the option run (the env's
             ``action_mask``, daqn/envs/repeat_guard.py; added to ``env`` if it lacks one).
     """
 

@@ -189,7 +189,7 @@ def _grid_env(name, seed=None, device=None, step_cap=500, abstraction=None, use_
     projection = resolve_projection(abstraction, base.unwrapped, default=default)
     extra = {} if "lives" in projection.info_keys else {"lives": Unbounded((), dtype=torch.int64)}
     env = wrap_with_abstraction(base, projection, step_cap=step_cap, extra_info_keys=extra, lives_key="lives")
-    # a deterministic grid: an action that changed nothing will change nothing again (agent.acting)
+    # a deterministic grid: the action mask of agent.acting=no_repeat (daqn/envs/repeat_guard.py)
     env.append_transform(RepeatGuard(int(env.action_spec.space.n)))
     if seed is not None:
         env.set_seed(seed)
