@@ -115,8 +115,8 @@ def experiments() -> dict[str, Experiment]:
                                           tuple(a for a in TOY_MR_AGENTS if a[0] in ("daqn", "daqn_paper")), 200_000,
                                           "evaluation >= 0.9 within 100k frames on 3/3 seeds"),
         # the evaluation-dip testbed: Four Rooms at the original protocol's L0 epsilon (0.001), where a
-        # head that bumps a wall greedily is not freed by random steps; the recipe against a wider
-        # action gap (advantage learning alpha 0.9, Bellemare et al. 2016's Atari value)
+        # head that loops greedily (a wall bump, two cells) is not freed by random steps; the recipe
+        # against the same recipe without its repeat guard
         "four_rooms_steady": Experiment("four_rooms_steady",
                                         ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
                                         (("daqn", ("agent=daqn",)),
