@@ -47,8 +47,8 @@ def test_the_mask_allows_the_actions_tried_least_often_from_this_cell_in_this_ru
         piled += int((~td[MASK_KEY]).sum() >= 2)
     assert piled > 0 and int(td["option_steps"]) == 302
     # a new option run starts its counts afresh
-    td, _ = step(env, start_option(td), RIGHT)
-    assert td[MASK_KEY].all() or td[MASK_KEY].tolist() == [True, False, True, True]
+    td, moved = step(env, start_option(td), RIGHT)
+    assert td[MASK_KEY].tolist() == ([True] * 4 if moved else [True, False, True, True])
     assert env.reset()[MASK_KEY].all()
 
 
