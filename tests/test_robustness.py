@@ -84,9 +84,11 @@ def test_sigterm_writes_a_last_checkpoint_and_resume_continues(tmp_path):
     assert frames == sorted(set(frames)) and frames[-1] >= 6000
 
 
-def test_same_seed_gives_identical_metrics_for_10k_frames(tmp_path):
-    procs = [subprocess.Popen(train_cmd(*QUICK, "total_frames=10000", "device=cpu",
-                                        "eval.every_frames=5000", "seed=3", f"hydra.run.dir={tmp_path / str(i)}"),
+def test_same_seed_gives_identical_metrics_for_6k_frames(tmp_path):
+    # 6k frames: past learning_starts (2,000) with 4,000 frames of updates and two evaluations; 10k
+    # hit the suite's 300 s timeout on 2 cores shared with two training runs
+    procs = [subprocess.Popen(train_cmd(*QUICK, "total_frames=6000", "device=cpu",
+                                        "eval.every_frames=3000", "seed=3", f"hydra.run.dir={tmp_path / str(i)}"),
                               cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     for p in procs:
@@ -95,7 +97,7 @@ def test_same_seed_gives_identical_metrics_for_10k_frames(tmp_path):
     a, b = (read_metrics(tmp_path / str(i)) for i in range(2))
     for row in a + b:
         row.pop("fps")
-    assert a == b and int(a[-1]["frames"]) >= 10000
+    assert a == b and int(a[-1]["frames"]) >= 6000
     assert any(r["loss"] for r in a)  # learning happened, so the comparison covers the updates
 
 
