@@ -12,8 +12,8 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
   ``env.map_file=... env.sector_file=...``); target: solved within 5M frames (the original
   code's own log: all 24 rooms and evaluation 1.00 at 3.25M steps, under ``eval=original``).
 * ``four_rooms_steady``: the evaluation-dip testbed, Four Rooms (original map) evaluated at L0
-  epsilon 0.001, 0.5M frames: ``agent=daqn`` against the same recipe with an L0 that may repeat
-  an action that changed nothing (``agent.acting=epsilon_greedy``).
+  epsilon 0.001, 0.5M frames: ``agent=daqn`` against the same recipe without its repeat guard
+  (``agent.acting=epsilon_greedy``: a greedy head may loop on a wall bump or between two cells).
 * ``ablation``: the components of ``agent=daqn`` on the original map, 2M frames: the full recipe and
   the recipe minus each component (``--seeds 0,1``).
 

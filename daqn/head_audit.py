@@ -63,11 +63,13 @@ def rollout(grid_env, projection, qnet, head: int, state, goal: tuple, max_steps
         obs = torch.from_numpy(grid_env.current_observation()).unsqueeze(0)
         with torch.no_grad():
             q = qnet(obs, option)
-        memory = memory or RunMemory(q.shape[-1])
-        if no_repeat and (allowed := memory.allowed(obs)) is not None:
-            q = torch.where(torch.tensor(allowed), q, torch.finfo(q.dtype).min)
+        if no_repeat:
+            memory = memory or RunMemory(q.shape[-1])
+            if (allowed := memory.allowed(obs)) is not None:
+                q = torch.where(torch.tensor(allowed), q, torch.finfo(q.dtype).min)
         action = int(rng.integers(q.shape[-1])) if epsilon and rng.random() < epsilon else int(q.argmax(-1))
-        memory.record(obs, action)
+        if memory is not None:
+            memory.record(obs, action)
         _, _, terminated, _, info = grid_env.step(action)
         now = tuple(int(v) for v in projection.abstract_of(info))
         if now == goal:
@@ -86,7 +88,8 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
     ``epsilon=0`` is the strict greedy audit; the evaluation runs that set success rates act at
     the planner's ``min_epsilon`` for up to the 500-step option budget, which frees a head that
     greedily bumps into a wall for ever (``--epsilon 0.01 --max-steps 500`` audits that way). A
-    run's heads act as its agent does: under ``agent.acting=no_repeat`` a bump is not repeated.
+    run's heads act as its agent does: under ``agent.acting=no_repeat`` from a cell the least
+    tried actions first.
     """
     rng = np.random.default_rng(seed)
     no_repeat = getattr(agent.skills, "acting", None) == "no_repeat"
