@@ -5,7 +5,8 @@ import torch
 
 from daqn.abstraction.montezuma import MR_DOORS, MR_KEYS, MontezumaProjection, mr_sector
 from daqn.envs.atari import make_atari_env, make_atari_gym_env
-from daqn.envs.atari_scripts import FIRE, LEFT, MR_FALL_TO_DEATH, MR_LADDER_DOWN, NOOP, RIGHT
+from daqn.envs.atari_scripts import (FIRE, LEFT, MR_FALL_TO_DEATH, MR_JUMP_OFF_LEDGE, MR_JUMP_TO_ROPE, MR_LADDER_DOWN,
+                                    NOOP, RIGHT)
 
 
 def run_script(env, actions):
@@ -67,6 +68,28 @@ def test_abstract_frozen_while_falling_and_dying(mr_env):
     assert raw[1] == 7 and frozen[1] == 4
     # after the respawn the agent is back at the start sector
     assert int(steps[-1]["abstract"][0]) == 1 and int(steps[-1]["abstract"][1]) in (1, 4)
+
+
+def test_jump_off_the_ledge_never_enters_the_sector_it_flies_over(mr_env):
+    """The arc crosses x < 51 (sector 3) before the fall timer starts; the agent dies on the floor."""
+    _, steps = run_script(mr_env, MR_LADDER_DOWN + MR_JUMP_OFF_LEDGE)
+    proj = mr_env.projection
+    after_ladder = steps[len(MR_LADDER_DOWN):]
+    raw_sectors = [int(proj.project({"ram": s["ram"].numpy()})[0][1]) for s in after_ladder]
+    assert 3 in raw_sectors  # the raw position flies over the left column
+    assert any(bool(s["life_lost"]) for s in after_ladder)
+    lost = next(i for i, s in enumerate(after_ladder) if bool(s["life_lost"]))
+    assert {int(s["abstract"][1]) for s in after_ladder[:lost + 1]} == {4}  # the ledge, until the death
+
+
+def test_jump_to_the_rope_enters_sector_5_on_the_rope(mr_env):
+    _, steps = run_script(mr_env, MR_LADDER_DOWN + MR_JUMP_TO_ROPE)
+    proj = mr_env.projection
+    entered = next(i for i, s in enumerate(steps) if int(s["abstract"][1]) == 5)
+    ram = steps[entered]["ram"]
+    assert int(ram[53]) == 4 and int(ram[42]) == 109  # holding the rope, not in the air
+    assert int(proj.project({"ram": steps[entered - 1]["ram"].numpy()})[0][1]) == 5  # the arc was there first
+    assert all(not bool(s["life_lost"]) for s in steps)
 
 
 def test_key_and_doors_bits_on_running_game():

@@ -5,8 +5,12 @@ room), one boolean per key (4) and per door (6), and the number of keys held. Th
 location is stored as two vector entries (``room``, ``sector``), so the vector has 13
 entries. Every address below was checked against the running game (see ``docs/atari.md``).
 
-Falling and dying: the paper forbids sector changes while the agent falls so a sector
-is never "entered" mid-fall. The projection stays a pure function: it reads the RAM
+Falling, jumping and dying: the paper forbids sector changes while the agent falls so a
+sector is never "entered" just before the fall kills the agent. A jump is frozen too: the
+arc of a jump off a ledge crosses into the next column before the fall timer starts, so
+without it "sector 3" of room 1 was mostly the air over the gap left of the first ledge
+(a 20% "success" for the option towards it, every one of them a death). The abstract
+state moves where the agent lands. The projection stays a pure function: it reads the RAM
 snapshot ``ram_stable`` that the Atari wrapper keeps (the RAM at the last agent step
 where :meth:`MontezumaProjection.is_stable` held), falling back to ``ram``.
 """
@@ -36,6 +40,7 @@ FALL_TIMER = 88     # frames spent falling, 0 when not falling
 INVENTORY = 65      # bits 1..4: one set bit per key held (verified for 1 to 4 keys)
 OBJECTS = 67        # object bits of each room: ram[67 + byte] bit `bit`; set = present
 DYING_STATE = 22
+JUMPING_STATE = 6  # ram[53] for the whole arc of a jump (8 standing, 4 on a rope, 18 on a conveyor)
 DEATH_SPRITE = 6
 KEY_BITS_MASK = 0b0001_1110
 
@@ -99,10 +104,11 @@ class MontezumaProjection(Projection):
 
     @staticmethod
     def is_stable(ram: np.ndarray) -> bool:
-        """False while the agent falls or dies: the abstract state must not change then."""
+        """False while the agent jumps, falls or dies: the abstract state must not change then."""
         item = ram.item if isinstance(ram, np.ndarray) else ram.__getitem__  # python ints: cheaper tests
+        state = item(STATE)
         return bool(item(FALL_TIMER) == 0 and item(DEATH_TIMER) == 0
-                    and item(STATE) != DYING_STATE and item(SPRITE) != DEATH_SPRITE)
+                    and state != DYING_STATE and state != JUMPING_STATE and item(SPRITE) != DEATH_SPRITE)
 
     def project(self, info: Mapping[str, np.ndarray]) -> tuple:
         ram = info["ram_stable"] if "ram_stable" in info else info["ram"]
