@@ -4,7 +4,8 @@ Why: the DAQN loop adds an outer planner collector, a multi-head policy and an o
 replay to a DQN loop; the issue asks that this costs at most 10% (ratio >= 0.9). Both loops use
 the same env (``make_env("four_rooms")``), trunk (``GridMLP``, hidden 256x256), batch size 32,
 one update per 4 frames after the same warm-up, 32 frames per collected batch and the same
-optimizer (``daqn.agents.learner.make_optimizer``, RMSProp as in DQN).
+optimizer (``daqn.agents.learner.make_optimizer``, RMSProp as in DQN). The DAQN network stacks as
+many heads as ``agent=daqn`` gives the env (300; 2,000 on Atari), the DQN one has one.
 
 * DQN: ``torchrl.collectors.Collector`` + ``QValueActor`` (+ ``EGreedyModule``),
   ``TensorDictReplayBuffer(LazyTensorStorage)``, ``DQNLoss(delay_value=True, double_dqn=True)``,
@@ -44,15 +45,24 @@ def _timers() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
-def build_daqn_agent(env, seed: int = 0, learning_starts: int = 1_000, capacity: int = 100_000):
-    """A DAQNAgent with the project's default config but the given warm-up and replay capacity."""
+def preset_head_capacity(env_name: str) -> int:
+    """The number of stacked L0 heads ``agent=daqn`` gives ``env_name`` (2,000 on Atari, 300 else)."""
+    from daqn.presets import preset_config
+
+    return int(preset_config("daqn", env_name).agent.network.head_capacity)
+
+
+def build_daqn_agent(env, seed: int = 0, learning_starts: int = 1_000, capacity: int = 100_000,
+                     head_capacity: int = 300):
+    """A DAQNAgent with the project's default config but the given warm-up, replay and head capacity."""
     from daqn.agents.daqn_agent import DAQNAgent
     from daqn.config import (
         LearnerConfig, NetworkConfig, OptimConfig, PlannerConfig, ReplayConfig,
     )
 
     return DAQNAgent(
-        env, device="cpu", seed=seed, planner=PlannerConfig(), network=NetworkConfig(hidden=HIDDEN),
+        env, device="cpu", seed=seed, planner=PlannerConfig(),
+        network=NetworkConfig(hidden=HIDDEN, head_capacity=head_capacity),
         replay=ReplayConfig(capacity=capacity), optim=OptimConfig(name="rmsprop", lr=LR),
         learner=LearnerConfig(batch_size=BATCH_SIZE, update_every=UPDATE_EVERY, learning_starts=learning_starts),
     )
@@ -73,7 +83,8 @@ class DAQNLoop:
 
         self.env = make_env(env_name, seed=seed, **env_kwargs)
         try:
-            self.agent = build_daqn_agent(self.env, seed, learning_starts, capacity)
+            self.agent = build_daqn_agent(self.env, seed, learning_starts, capacity,
+                                          head_capacity=preset_head_capacity(env_name))
         except Exception:
             self.env.close()  # do not leave ParallelEnv workers behind
             raise

@@ -26,7 +26,7 @@ import torch
 
 from daqn.errors import ConfigError, UsageError
 
-__all__ = ["make_agent", "available_presets", "CONF_DIR"]
+__all__ = ["make_agent", "preset_config", "available_presets", "CONF_DIR"]
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 OWN_ENV_NAME = "custom"  # the env name a preset's per-env tables do not know: every default
@@ -69,6 +69,35 @@ def _check_env(env, daqn: bool) -> None:
         raise UsageError(f"make_agent: the replay stores actions as uint8, so at most 256 actions; got {int(n)}")
 
 
+def preset_config(preset: str = "daqn", env_name: str | None = None):
+    """The whole config ``daqn-train agent=<preset>`` composes for an env named ``env_name``.
+
+    Example:
+        >>> preset_config("daqn", "montezuma").agent.network.head_capacity
+        2000
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from daqn.config import register_configs
+
+    presets = available_presets()
+    if preset not in presets:
+        raise UsageError(f"daqn.presets: unknown preset {preset!r}; available: {', '.join(presets)}")
+    register_configs()
+    name = OWN_ENV_NAME if env_name is None else str(env_name)
+    hydra_now = GlobalHydra.instance()
+    outer = hydra_now.hydra  # inside a Hydra app: compose in a context of our own, then restore the app's
+    hydra_now.clear()
+    try:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            return compose(config_name="config", overrides=[f"agent={preset}", f"env.name={name}"])
+    finally:
+        hydra_now.clear()
+        if outer is not None:
+            hydra_now.initialize(outer)
+
+
 def make_agent(env, preset: str = "daqn", env_name: str | None = None, device: Any = "cpu", seed: int = 0,
                **overrides):
     """The agent of preset ``conf/agent/<preset>.yaml`` for ``env``, as daqn-train builds it.
@@ -90,29 +119,13 @@ def make_agent(env, preset: str = "daqn", env_name: str | None = None, device: A
         the instantiated agent (``DAQNAgent`` for the DAQN presets): ``make_collector``,
         ``observe``, ``evaluate``, ``stats``, ``state_dict``.
     """
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    from daqn.config import register_configs, validate
+    from daqn.config import validate
 
-    presets = available_presets()
-    if preset not in presets:
-        raise UsageError(f"make_agent: unknown preset {preset!r}; available: {', '.join(presets)}")
-    register_configs()
-    name = OWN_ENV_NAME if env_name is None else str(env_name)
-    hydra_now = GlobalHydra.instance()
-    outer = hydra_now.hydra  # inside a Hydra app: compose in a context of our own, then restore the app's
-    hydra_now.clear()
-    try:
-        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            cfg = compose(config_name="config", overrides=[f"agent={preset}", f"env.name={name}"])
-    finally:
-        hydra_now.clear()
-        if outer is not None:
-            hydra_now.initialize(outer)
+    cfg = preset_config(preset, env_name)
     agent_cfg = cfg.agent
     for key, value in overrides.items():
         try:

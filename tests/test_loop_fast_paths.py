@@ -53,14 +53,18 @@ class _FixedReplay:
 
 @pytest.mark.parametrize("optim", ["rmsprop", "adam"])
 def test_head_narrowed_optimizer_step_is_bit_identical(optim):
-    """Stepping only heads 0..num_heads-1 leaves every parameter and state equal to a full step."""
+    """Sparse head gradients and a step over heads 0..num_heads-1 leave every parameter and state
+    equal to a dense backward and a full step."""
     learners = []
     for narrowed in (True, False):
         loss = DDQNMMCLoss(_q(heads=2), gamma=0.9, beta=0.1)
         learner = DQNLearner(loss, make_optimizer(loss.parameters(), optim, lr=1e-2), batch_size=8,
                              update_every=1, learning_starts=0, target_update_every=5)
+        # sparse head gradients (on by size: the Atari stack's 74 MB, not this small one) against
+        # the plain dense backward and optimizer.step() over all 8 heads
+        learner.loss_module.value_network.module.sparse_head_grad = narrowed
         if not narrowed:
-            learner._head_params = []  # the plain optimizer.step() over all 8 heads
+            learner._head_params = []
         learners.append(learner)
     assert len(learners[0]._head_params) == 2 and learners[0]._head_params[0][0].shape[0] == 8
     for step in range(12):
@@ -84,6 +88,17 @@ def test_head_narrowed_optimizer_step_is_bit_identical(optim):
     # the heads never used kept their initial values
     init = _q(heads=2).module
     assert torch.equal(narrowed.loss_module.value_network.module.head_weight[3:], init.head_weight[3:])
+
+
+def test_only_a_large_head_stack_gets_sparse_gradients():
+    learners = []
+    for q in (_q(capacity=8), make_q_module(GridMLP(OBS, hidden=(16, 16)), 2048, capacity=300)):  # 37.5 MiB
+        loss = DDQNMMCLoss(q, gamma=0.9)
+        learners.append(DQNLearner(loss, make_optimizer(loss.parameters(), "rmsprop")))
+    small, big = learners
+    assert small._head_params and big._head_params
+    assert not small.loss_module.value_network.module.sparse_head_grad
+    assert big.loss_module.value_network.module.sparse_head_grad
 
 
 def test_weight_decay_disables_the_narrowed_step():
@@ -151,3 +166,4 @@ def test_env_step_writes_the_contract_keys():
         checked_projection(proj, {"room": np.int64(99), "keys_held": np.int64(0),
                                   "keys_collected": np.zeros(proj.num_keys, bool),
                                   "doors_opened": np.zeros(proj.num_doors, bool)})
+

@@ -70,6 +70,24 @@ def test_batch_of_option_k_only_trains_head_k_and_trunk():
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.trunk.parameters())
 
 
+def test_sparse_head_gradient_holds_only_the_batch_heads_and_equals_the_dense_one():
+    torch.manual_seed(0)
+    net = small_net()
+    obs, option = grid_obs(6), torch.tensor([0, 2, 2, 1, 2, 0])
+    grads = []
+    for sparse in (False, True):
+        net.zero_grad(set_to_none=True)
+        net.sparse_head_grad = sparse
+        net(obs, option).square().sum().backward()
+        grads.append((net.head_weight.grad, net.head_bias.grad, net.trunk.mlp[0].weight.grad.clone()))
+    (dense_w, dense_b, dense_t), (sparse_w, sparse_b, sparse_t) = grads
+    assert sparse_w.is_sparse and sparse_b.is_sparse and not dense_w.is_sparse
+    assert set(sparse_w.coalesce().indices()[0].tolist()) == {0, 1, 2}  # 3 rows stored, not 5
+    torch.testing.assert_close(sparse_w.to_dense(), dense_w)
+    torch.testing.assert_close(sparse_b.to_dense(), dense_b)
+    assert torch.equal(sparse_t, dense_t)
+
+
 def test_head_capacity_and_index_errors():
     net = small_net(capacity=5, heads=1)
     assert net.num_heads == 1

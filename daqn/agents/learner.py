@@ -6,6 +6,7 @@ copy every ``target_update_every`` frames.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Iterable
 
@@ -15,6 +16,13 @@ from torchrl.objectives import HardUpdate, LossModule
 from daqn.agents.optim import CenteredRMSprop
 from daqn.agents.qnet import find_multihead_nets
 from daqn.errors import ConfigError
+
+# Head stacks from this size on get sparse gradients (MultiHeadQNet.sparse_head_grad). A dense
+# gradient above glibc's largest mmap threshold (32 MiB) is fresh memory every update, whose page
+# faults cost more than the update's arithmetic: with the Atari preset's 2,000 heads (74 MB) an
+# update took 153 ms dense against 99 ms sparse; with 300 (11 MB) dense was 2% faster, on the grid
+# network (1.2 MB) 10% faster (scratch A/B of DQNLearner updates in one process, 2026-12-18).
+SPARSE_HEAD_GRAD_BYTES = 32 * 2**20
 
 OPTIMIZER_DEFAULTS = {
     # DQN (Mnih et al., 2015) RMSProp: squared-gradient decay 0.95, min squared gradient 0.01.
@@ -125,6 +133,8 @@ class DQNLearner:
         self.target_updater = HardUpdate(loss_module, value_network_update_interval=1)
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
         self._head_params = _head_parameters(loss_module, optimizer)
+        for _, net in self._head_params:  # _heads_in_use reads sparse head gradients
+            net.sparse_head_grad = net.head_weight.numel() * net.head_weight.element_size() >= SPARSE_HEAD_GRAD_BYTES
         self.frames = 0
         self.num_updates = 0
         self.num_target_updates = 0
@@ -182,11 +192,12 @@ class DQNLearner:
                 )
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            if self.grad_clip:
-                grad_norm = self._clip_gradients()
-            else:
-                grad_norm = math.sqrt(sum(float(p.grad.pow(2).sum()) for p in self._params if p.grad is not None))
-            self._optimizer_step()
+            with self._heads_in_use():
+                if self.grad_clip:
+                    grad_norm = self._clip_gradients()
+                else:
+                    grad_norm = math.sqrt(sum(float(p.grad.pow(2).sum()) for p in self._params if p.grad is not None))
+                self.optimizer.step()
             self.num_updates += 1
             priority_key = getattr(self.loss_module.tensor_keys, "priority", None)
             if hasattr(replay, "update_tensordict_priority") and priority_key in batch.keys(True):
@@ -210,37 +221,48 @@ class DQNLearner:
             torch.nn.utils.clip_grads_with_norm_(self._params, self.grad_clip, total)
         return float(total)
 
-    def _optimizer_step(self) -> None:
-        """``optimizer.step()`` over only the option heads in use (rows ``0 .. num_heads-1``).
+    @contextlib.contextmanager
+    def _heads_in_use(self):
+        """Clip and step over only the option heads in use (rows ``0 .. num_heads-1``).
 
-        Why: the stacked head parameters hold ``head_capacity`` (300) heads, most not yet
-        discovered, and the elementwise optimizer update over all of them was ~40% of an update.
-        Unused heads are never selected, so their gradient and optimizer state are exactly zero
-        and the optimizers listed in :func:`_head_parameters` leave them unchanged: updating the
-        first ``num_heads`` rows gives bit-identical parameters and state. The parameters, their
-        gradients and state are narrowed to views for the step and restored after it.
+        Why: the stacked head parameters hold ``head_capacity`` heads (300; 2,000 on Atari), most
+        not yet discovered, and an elementwise pass over all of them was ~40% of an update. Unused
+        heads are never selected, so their gradient and optimizer state are exactly zero and the
+        optimizers listed in :func:`_head_parameters` leave them unchanged: stepping the first
+        ``num_heads`` rows gives bit-identical parameters and state. Inside the block the head
+        parameters, their gradients (made dense from the nets' sparse ones, only those rows) and
+        state are narrowed views; they are restored after it.
         """
         narrowed = []
-        for param, net in self._head_params:
-            state = self.optimizer.state.get(param)
-            rows = _aligned_rows(net.num_heads, param)
-            if not state or param.grad is None or rows >= param.shape[0]:
-                continue  # first step (lazy state init) or every head in use: plain step
-            full_state = {k: v for k, v in state.items() if torch.is_tensor(v) and v.shape == param.shape}
-            narrowed.append((param, rows, param.data, param.grad, state, full_state))
         try:
             with torch.no_grad():
-                for param, rows, data, grad, state, full_state in narrowed:
-                    param.data = data[:rows]
-                    param.grad = grad[:rows]
-                    for k, v in full_state.items():
-                        state[k] = v[:rows]
-            self.optimizer.step()
+                for param, net in self._head_params:
+                    grad = param.grad
+                    if grad is None:
+                        continue
+                    state = self.optimizer.state.get(param)
+                    rows = _aligned_rows(net.num_heads, param)
+                    if not state or rows >= param.shape[0]:  # first step (lazy state init) or every head in use
+                        rows = param.shape[0]
+                    if grad.is_sparse:
+                        grad = grad.coalesce()
+                        dense = torch.zeros((rows, *param.shape[1:]), dtype=grad.dtype, device=grad.device)
+                        dense.index_copy_(0, grad.indices()[0], grad.values())
+                    else:
+                        dense = grad[:rows]
+                    if rows < param.shape[0]:
+                        full_state = {k: v for k, v in state.items() if torch.is_tensor(v) and v.shape == param.shape}
+                        narrowed.append((param, param.data, full_state))
+                        param.data = param.data[:rows]
+                        for k, v in full_state.items():
+                            state[k] = v[:rows]
+                    param.grad = dense
+            yield
         finally:
-            for param, _, data, grad, state, full_state in narrowed:
+            for param, data, full_state in narrowed:
                 param.data = data
-                param.grad = grad
-                state.update(full_state)
+                param.grad = None  # the narrowed one no longer fits; the next backward makes a new one
+                self.optimizer.state[param].update(full_state)
 
     @torch.no_grad()
     def copy_head(self, src: int, dst: int) -> None:

@@ -109,6 +109,28 @@ class GridMLP(nn.Module):
         return self.mlp(x.float())
 
 
+class _GatherHeads(torch.autograd.Function):
+    """``weight[index]`` whose gradient is a sparse tensor holding only the gathered rows.
+
+    Why: the dense gradient of a gather is a fresh tensor of the whole stack (74 MB for the
+    Atari network's 2,000 heads) that is zero outside the batch's few heads; allocating it and
+    reading it again for the gradient norm cost more than the trunk's backward pass.
+    """
+
+    @staticmethod
+    def forward(ctx, weight: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(index)
+        ctx.weight_shape = weight.shape
+        return weight[index]
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (index,) = ctx.saved_tensors
+        # rows may repeat (one head for several samples): the optimizer's densify sums them
+        return torch.sparse_coo_tensor(index.unsqueeze(0), grad, ctx.weight_shape, is_coalesced=False,
+                                       check_invariants=False), None
+
+
 class MultiHeadQNet(nn.Module):
     """Shared trunk plus one linear Q head per option, selected per sample by ``head``.
 
@@ -149,6 +171,9 @@ class MultiHeadQNet(nn.Module):
         self.head_bias = nn.Parameter(torch.empty(self.capacity, self.num_actions).uniform_(-bound, bound))
         # A plain int, not a buffer: target-parameter copies must not hold a stale head count.
         self.num_heads = 1
+        # sparse head gradients, for a learner that reads them (DQNLearner switches it on); a
+        # plain torch optimizer of your own needs the dense ones, the default
+        self.sparse_head_grad = False
 
     def ensure_heads(self, n: int) -> None:
         """Make at least ``n`` heads available (heads ``0 .. n-1``)."""
@@ -193,9 +218,12 @@ class MultiHeadQNet(nn.Module):
                     f"the largest index exceeds the {limit} - call ensure_heads() first"
                 )
         flat_features = features.reshape(-1, self.feature_dim)
-        weight = self.head_weight[flat_option]  # [N, A, F]
+        if self.sparse_head_grad and torch.is_grad_enabled():
+            weight, bias = _GatherHeads.apply(self.head_weight, flat_option), _GatherHeads.apply(self.head_bias, flat_option)
+        else:
+            weight, bias = self.head_weight[flat_option], self.head_bias[flat_option]  # [N, A, F], [N, A]
         # bmm: same numbers as einsum("naf,nf->na"), without einsum's parsing (~2x faster for one sample)
-        q = torch.bmm(weight, flat_features.unsqueeze(-1)).squeeze(-1) + self.head_bias[flat_option]
+        q = torch.bmm(weight, flat_features.unsqueeze(-1)).squeeze(-1) + bias
         return q.reshape(*batch_shape, self.num_actions)
 
     def get_extra_state(self) -> dict:
