@@ -126,7 +126,7 @@ class _GatherHeads(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
         (index,) = ctx.saved_tensors
-        # rows may repeat (one head for several samples): the optimizer's densify sums them
+        # rows may repeat (one head for several samples): DQNLearner coalesces (sums) them
         return torch.sparse_coo_tensor(index.unsqueeze(0), grad, ctx.weight_shape, is_coalesced=False,
                                        check_invariants=False), None
 
