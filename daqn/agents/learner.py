@@ -248,6 +248,8 @@ class DQNLearner:
                         grad = grad.coalesce()
                         dense = torch.zeros((rows, *param.shape[1:]), dtype=grad.dtype, device=grad.device)
                         dense.index_copy_(0, grad.indices()[0], grad.values())
+                    elif rows == param.shape[0]:
+                        continue  # a dense gradient over every row: the plain step
                     else:
                         dense = grad[:rows]
                     if rows < param.shape[0]:
