@@ -55,6 +55,7 @@ class DAQNAgent:
             min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
             joint_attributes=[joint_group(spec, planner.joint_attributes)],
             m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
+            explore_patience=planner.explore_patience,
         )
         self._epsilons: list[float] = []
         # the L0 side: the skills that carry the options out (daqn/agents/skills.py)
