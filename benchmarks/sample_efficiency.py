@@ -58,6 +58,10 @@ TOY_MR_AGENTS = (
     ("daqn", ("agent=daqn",)),
     ("daqn_paper", ("agent=daqn_paper",)),
     ("daqn_oracle", ("agent=daqn", "agent.l0=oracle", "agent.name=daqn_oracle")),
+    # the candidate for agent=daqn: explore budgets that retire after 20 runs without news
+    ("daqn_patience", ("agent=daqn", "agent.planner.explore_patience=20", "agent.name=daqn_patience")),
+    ("daqn_oracle_patience", ("agent=daqn", "agent.l0=oracle", "agent.planner.explore_patience=20",
+                              "agent.name=daqn_oracle_patience")),
     ("ddqn", ("agent=ddqn",)),
     ("im", ("agent=im",)),
 )
@@ -101,7 +105,7 @@ def experiments() -> dict[str, Experiment]:
                 f"env.sector_file={ORIGINAL_MAPS / 'full_mr_map_abs.txt'}")
     return {
         "four_rooms": Experiment("four_rooms", ("env=four_rooms",),
-                                 tuple(a for a in TOY_MR_AGENTS if a[0] != "daqn_oracle"), 500_000,
+                                 tuple(a for a in TOY_MR_AGENTS if "oracle" not in a[0]), 500_000,
                                  "DAQN solved (eval reward 1) within 0.5M frames; DDQN and IM score 0"),
         "toy_mr": Experiment("toy_mr", ("env=toy_mr", "env.lives=1"), TOY_MR_AGENTS, 5_000_000,
                              "DAQN solves single-life Toy MR; DDQN and IM never leave the first room",

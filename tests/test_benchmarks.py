@@ -84,12 +84,13 @@ def test_suite_merges_sections_and_records_failures():
 def test_sample_efficiency_commands_carry_the_overrides():
     exp = experiments()
     cmds = commands(exp["toy_mr_original"], "0,1,2", Path("/tmp/se"))
-    assert len(cmds) == 5
+    assert len(cmds) == 7
     joined = [" ".join(c) for c in cmds]
     assert all("env.map_file=" in j and "full_mr_map.txt" in j and "env.sector_file=" in j
                and "full_mr_map_abs.txt" in j and "seed=0,1,2" in j and "env.lives=1" in j
                and "eval=original" in j and "eval.every_frames" not in j for j in joined)
     assert any("agent.l0=oracle" in j for j in joined)
+    assert sum("agent.planner.explore_patience=20" in j for j in joined) == 2  # learned and oracle L0
     assert {c[c.index("-m") + 1 + len(exp["toy_mr_original"].env_overrides)] for c in cmds} == {
         "agent=daqn", "agent=daqn_paper", "agent=ddqn", "agent=im"}
     # the ablation: the full recipe, then each component left out once
