@@ -192,3 +192,13 @@ def test_replan_section_times_both_explore_scopes():
     assert set(out["replan_ms"]) == {"100", "1000", "5000"} and set(out["replan_ms_local"]) == {"100", "1000"}
     for k, v in out["replan_ms_local"].items():
         assert v > 0 and out["replan_local_over_state"][k] == pytest.approx(v / out["replan_ms"][k], abs=0.01)
+
+
+def test_l1_testbed_runs_the_preset_planner_deterministically():
+    from benchmarks.l1_testbed import run
+
+    a = run(0, 3000, overrides=["planner.explore_patience=5"])
+    assert 3000 <= a["frames"] < 3000 + 500 and a["rooms"] >= 2 and a["explore_runs"] > 0 and a["all_rooms_at"] is None
+    assert a["frames_to_rooms"][2] <= 3000
+    b = run(0, 3000, overrides=["planner.explore_patience=5"])
+    assert {k: v for k, v in b.items() if k != "fps"} == {k: v for k, v in a.items() if k != "fps"}

@@ -19,7 +19,7 @@ from daqn.planner.collector import PlannerCollector
 from daqn.planner.module import OptionRecorder, PlannerPolicy, Sequence
 from daqn.planner.planner import RMaxPlanner
 
-__all__ = ["DAQNAgent", "joint_group", "L0_KINDS"]
+__all__ = ["DAQNAgent", "make_planner", "joint_group", "L0_KINDS"]
 
 L0_KINDS = ("dqn", "oracle")
 #: frames per evaluation batch: the planner records an evaluation's options from its batches
@@ -48,15 +48,7 @@ class DAQNAgent:
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction
         self.spec = spec
-        self.planner = RMaxPlanner(
-            spec.num_attributes, spec.num_predicates, m=planner.m, n_explore=planner.n_explore,
-            rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
-            eval_fraction=planner.eval_fraction, success_window=planner.success_window,
-            min_epsilon=planner.min_epsilon, head_capacity=network.head_capacity, seed=seed,
-            joint_attributes=[joint_group(spec, planner.joint_attributes)],
-            m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
-            explore_patience=planner.explore_patience,
-        )
+        self.planner = make_planner(spec, planner, network.head_capacity, seed)
         self._epsilons: list[float] = []
         # the L0 side: the skills that carry the options out (daqn/agents/skills.py)
         if l0 == "oracle":  # it plans on its own env's simulator: in-process envs only
@@ -186,6 +178,19 @@ class DAQNAgent:
     def load_state_dict(self, state: dict) -> None:
         self.planner.load_state_dict(state["planner"])
         self.skills.load_state_dict(state)
+
+
+def make_planner(spec, planner, head_capacity: int, seed: int) -> RMaxPlanner:
+    """The L1 planner of an ``agent.planner`` config node for an abstraction ``spec``."""
+    return RMaxPlanner(
+        spec.num_attributes, spec.num_predicates, m=planner.m, n_explore=planner.n_explore,
+        rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
+        eval_fraction=planner.eval_fraction, success_window=planner.success_window,
+        min_epsilon=planner.min_epsilon, head_capacity=head_capacity, seed=seed,
+        joint_attributes=[joint_group(spec, planner.joint_attributes)],
+        m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
+        explore_patience=planner.explore_patience,
+    )
 
 
 def joint_group(spec, names) -> list[int]:

@@ -1,0 +1,106 @@
+"""The L1 planner alone on Toy MR: frames until every room is found, with perfect L0 skills.
+
+``agent.l0=oracle`` through daqn-train measures how fast the planner explores once skills are
+not the limit, but it runs TorchRL's loop, replay and logging around every step (300-800
+frames/s here). This drives the same pieces, the preset's :class:`~daqn.planner.RMaxPlanner`
+and :class:`~daqn.planner.oracle.OracleL0`, on the gymnasium grid env directly (3,000-7,000
+frames/s on one core), so a change to L1 exploration can be weighed on several seeds in
+minutes. Option runs end as daqn-train ends them (the abstract state changes, the episode ends,
+or 500 steps); explore runs act uniformly at random, options play the oracle's plan.
+
+On the original map, seed 0 / 1: all 24 rooms at 1.855M / 2.047M frames here against 1.90M /
+2.05M through daqn-train with ``agent.l0=oracle`` (the RNG streams differ).
+
+Run (the original maps from the authors' repository, see docs/results.md)::
+
+    python -m benchmarks.l1_testbed --map path/to/full_mr_map.txt --sectors path/to/full_mr_map_abs.txt \\
+        --seeds 0,1 planner.explore_patience=20
+
+Prints one JSON line per seed: frames to each number of rooms, to all of them, explore runs,
+episodes, frames/s.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import yaml
+from omegaconf import OmegaConf
+
+from daqn.agents.daqn_agent import make_planner
+from daqn.envs.factory import make_env
+from daqn.planner.oracle import OracleL0, gym_envs_of
+from daqn.planner.planner import EXPLORE
+from daqn.presets import preset_config
+
+STEP_CAP = 500  # env.step_cap: an option run's longest
+MAX_STEPS = 10_000  # env.max_steps of conf/env/toy_mr.yaml
+
+
+def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), preset: str = "daqn") -> dict:
+    """One seed until every room is found or ``frames`` env steps; the result as a dict."""
+    files = {k: v for k, v in (("map_file", map_file), ("sector_file", sector_file)) if v}
+    env = make_env("toy_mr", seed=seed, lives=1, max_steps=MAX_STEPS, step_cap=STEP_CAP, **files)
+    cfg = preset_config(preset, "toy_mr").agent
+    for item in overrides:
+        key, value = item.split("=", 1)
+        OmegaConf.update(cfg, key, yaml.safe_load(value), merge=True)
+    planner = make_planner(env.abstraction, cfg.planner, head_capacity=10**6, seed=seed)
+    oracle, gym_env, projection = OracleL0(env, seed=seed), gym_envs_of(env)[0], env.projection
+    num_rooms = len(gym_env.grid_map.rooms)
+    rng = np.random.default_rng(seed)
+
+    def abstract_of(info):
+        a, p = projection.project(info)
+        return np.asarray(a, np.int64).reshape(-1), np.asarray(p, bool).reshape(-1)
+
+    _, info = gym_env.reset(seed=seed)
+    state, preds = abstract_of(info)
+    planner.observe_state(state, preds)
+    rooms, first, t, episodes, episode_steps, episode_start = {int(state[0])}, {1: 0}, 0, 0, 0, True
+    t0 = time.perf_counter()
+    while t < frames and len(rooms) != num_rooms:
+        choice = planner.choose(state, preds, episode_start=episode_start)
+        episode_start, ret, steps = False, 0.0, 0
+        while True:
+            action = int(rng.integers(4)) if choice.option == EXPLORE else oracle.action_for(0, choice.start, choice.goal)
+            _, reward, terminated, truncated, info = gym_env.step(action)
+            t, steps, episode_steps, ret = t + 1, steps + 1, episode_steps + 1, ret + reward
+            state, preds = abstract_of(info)
+            if int(state[0]) not in rooms:
+                rooms.add(int(state[0]))
+                first[len(rooms)] = t
+            ended = terminated or truncated or episode_steps >= MAX_STEPS
+            if ended or steps >= STEP_CAP or (state != choice.start).any():
+                break
+        planner.record(choice, ret, state, preds, bool(terminated))
+        if ended:
+            _, info = gym_env.reset()
+            state, preds = abstract_of(info)
+            planner.observe_state(state, preds)
+            episodes, episode_steps, episode_start = episodes + 1, 0, True
+    env.close()
+    return {"seed": seed, "overrides": list(overrides), "frames": t, "rooms": len(rooms),
+            "all_rooms_at": t if len(rooms) == num_rooms else None, "frames_to_rooms": first,
+            "states": planner.model.num_states, "explore_runs": int(planner.model.explore_count.view().sum()),
+            "explore_rounds": planner.explore_rounds, "episodes": episodes,
+            "fps": round(t / (time.perf_counter() - t0))}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("overrides", nargs="*", help="agent keys, e.g. planner.explore_patience=20")
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--frames", type=float, default=3e6)
+    parser.add_argument("--map", default=None, help="map file (default: the project's Toy MR map)")
+    parser.add_argument("--sectors", default=None, help="sector file of --map")
+    parser.add_argument("--preset", default="daqn")
+    args = parser.parse_args(argv)
+    for seed in (int(s) for s in args.seeds.split(",")):
+        print(json.dumps(run(seed, int(args.frames), args.map, args.sectors, args.overrides, args.preset)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
