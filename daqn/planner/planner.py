@@ -314,12 +314,13 @@ class RMaxPlanner:
         if diff:
             self._discover(diff, choice.start_predicates)
         self.model.record_transition(choice.start_index, end, choice.option)
+        new_state = self.model.num_states > n_states
         if choice.option == EXPLORE and self.vi.explore_patience is not None:
-            self._count_news(choice, diff, new_state=self.model.num_states > n_states)
+            self._count_news(choice, diff, new_state)
         self.option_runs += 1
         self._dirty[True] = self._dirty[False] = True
         self.replan(True)
-        return {"diff": diff, "success": success, "new_state": self.model.num_states > n_states,
+        return {"diff": diff, "success": success, "new_state": new_state,
                 "new_option": self.model.num_options > n_opts}
 
     def _count_news(self, choice: OptionChoice, diff, new_state: bool) -> None:

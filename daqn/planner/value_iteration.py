@@ -93,14 +93,15 @@ class ValueIteration:
     def explore_active(self, model: FactoredModel) -> np.ndarray:
         """bool [S]: the state's explore option is still available."""
         a = self._structure(model)
-        counts, streak = model.explore_count.view(), model.explore_streak.view()
-        if self.explore_location is not None and model.num_states:
-            groups = self.explore_groups(model)
-            counts = np.bincount(groups, weights=counts)[groups]
-            streak = np.bincount(groups, weights=streak)[groups]
-        active = counts < self.n_explore
+        shared = self.explore_location is not None and model.num_states
+        groups = self.explore_groups(model) if shared else None
+
+        def per_budget(values):  # a state's value summed over the states sharing its budget
+            return np.bincount(groups, weights=values)[groups] if shared else values
+
+        active = per_budget(model.explore_count.view()) < self.n_explore
         if self.explore_patience is not None:
-            active &= streak < self.explore_patience
+            active &= per_budget(model.explore_streak.view()) < self.explore_patience
         return active | (a["n_pairs_per_state"] == 0)
 
     def explore_groups(self, model: FactoredModel) -> np.ndarray:
