@@ -14,7 +14,7 @@ On the original map, seed 0 / 1: all 24 rooms at 1.855M / 2.047M frames here aga
 Run (the original maps from the authors' repository, see docs/results.md)::
 
     python -m benchmarks.l1_testbed --map path/to/full_mr_map.txt --sectors path/to/full_mr_map_abs.txt \\
-        --seeds 0,1 planner.explore_patience=20
+        --seeds 0,1 planner.n_explore=50
 
 Prints one JSON line per seed: frames to each number of rooms, to all of them, explore runs,
 episodes, frames/s.
@@ -91,7 +91,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("overrides", nargs="*", help="agent keys, e.g. planner.explore_patience=20")
+    parser.add_argument("overrides", nargs="*", help="agent keys, e.g. planner.n_explore=50")
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--frames", type=float, default=3e6)
     parser.add_argument("--map", default=None, help="map file (default: the project's Toy MR map)")

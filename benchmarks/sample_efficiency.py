@@ -58,10 +58,6 @@ TOY_MR_AGENTS = (
     ("daqn", ("agent=daqn",)),
     ("daqn_paper", ("agent=daqn_paper",)),
     ("daqn_oracle", ("agent=daqn", "agent.l0=oracle", "agent.name=daqn_oracle")),
-    # the candidate for agent=daqn: explore budgets that retire after 20 runs without news
-    ("daqn_patience", ("agent=daqn", "agent.planner.explore_patience=20", "agent.name=daqn_patience")),
-    ("daqn_oracle_patience", ("agent=daqn", "agent.l0=oracle", "agent.planner.explore_patience=20",
-                              "agent.name=daqn_oracle_patience")),
     ("ddqn", ("agent=ddqn",)),
     ("im", ("agent=im",)),
 )

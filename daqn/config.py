@@ -66,9 +66,6 @@ class PlannerConfig:
     # who shares a state's N_explore explore runs: "state" (its own, the paper) or "local" (states
     # that differ only in objects of other locations, daqn/planner/explore_scope.py)
     explore_scope: str = "state"
-    # an explore budget also retires after this many runs in a row from it found nothing new (no
-    # new state, no new move from its location; daqn/planner/planner.py); None = the paper
-    explore_patience: Optional[int] = None
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

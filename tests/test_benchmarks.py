@@ -84,13 +84,12 @@ def test_suite_merges_sections_and_records_failures():
 def test_sample_efficiency_commands_carry_the_overrides():
     exp = experiments()
     cmds = commands(exp["toy_mr_original"], "0,1,2", Path("/tmp/se"))
-    assert len(cmds) == 7
+    assert len(cmds) == 5
     joined = [" ".join(c) for c in cmds]
     assert all("env.map_file=" in j and "full_mr_map.txt" in j and "env.sector_file=" in j
                and "full_mr_map_abs.txt" in j and "seed=0,1,2" in j and "env.lives=1" in j
                and "eval=original" in j and "eval.every_frames" not in j for j in joined)
     assert any("agent.l0=oracle" in j for j in joined)
-    assert sum("agent.planner.explore_patience=20" in j for j in joined) == 2  # learned and oracle L0
     assert {c[c.index("-m") + 1 + len(exp["toy_mr_original"].env_overrides)] for c in cmds} == {
         "agent=daqn", "agent=daqn_paper", "agent=ddqn", "agent=im"}
     # the ablation: the full recipe, then each component left out once
@@ -197,8 +196,9 @@ def test_replan_section_times_both_explore_scopes():
 def test_l1_testbed_runs_the_preset_planner_deterministically():
     from benchmarks.l1_testbed import run
 
-    a = run(0, 3000, overrides=["planner.explore_patience=5"])
+    a = run(0, 3000, overrides=["planner.n_explore=5"])
     assert 3000 <= a["frames"] < 3000 + 500 and a["rooms"] >= 2 and a["explore_runs"] > 0 and a["all_rooms_at"] is None
     assert a["frames_to_rooms"][2] <= 3000
-    b = run(0, 3000, overrides=["planner.explore_patience=5"])
+    b = run(0, 3000, overrides=["planner.n_explore=5"])
     assert {k: v for k, v in b.items() if k != "fps"} == {k: v for k, v in a.items() if k != "fps"}
+    assert run(0, 3000)["explore_runs"] != a["explore_runs"]  # the override reached the planner

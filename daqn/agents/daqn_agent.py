@@ -189,7 +189,6 @@ def make_planner(spec, planner, head_capacity: int, seed: int) -> RMaxPlanner:
         min_epsilon=planner.min_epsilon, head_capacity=head_capacity, seed=seed,
         joint_attributes=[joint_group(spec, planner.joint_attributes)],
         m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
-        explore_patience=planner.explore_patience,
     )
 
 

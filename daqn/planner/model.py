@@ -90,11 +90,6 @@ class FactoredModel:
         self._attrs_np = np.zeros((0, num_attributes), np.int64)
         self._preds_np = np.zeros((0, num_predicates), bool)
         self.explore_count = GrowArray(np.int64)
-        # explore runs from the state since one from its explore group last found something new
-        # (``explore_patience``, daqn/planner/planner.py); and the (location, difference) moves
-        # explore runs have found so far
-        self.explore_streak = GrowArray(np.int64)
-        self.explore_moves: set = set()
         # reached other than at an episode's end (a decision point, or a run ended there alive):
         # only such states can still use an explore run or an untried option
         self.alive = GrowArray(bool)
@@ -172,7 +167,6 @@ class FactoredModel:
         self._attrs_np = np.vstack([self._attrs_np, np.asarray(key, np.int64)[None]])
         self._preds_np = np.vstack([self._preds_np, np.asarray(pkey, bool).reshape(1, -1)])
         self.explore_count.append(0)
-        self.explore_streak.append(0)
         self.alive.append(False)
         self.state_pairs.append([])
         for e in self._pending.pop(key, ()):  # outcomes that led here are now resolved
@@ -358,8 +352,6 @@ class FactoredModel:
             "success_window": self.success_window,
             "states": list(zip(self.state_attrs, self.state_preds)),
             "explore_count": self.explore_count.tolist(),
-            "explore_streak": self.explore_streak.tolist(),
-            "explore_moves": sorted(self.explore_moves),
             "alive": self.alive.tolist(),
             "options": list(zip(self.option_diff, self.option_preds)),
             "tries": self.tries.tolist(),
@@ -383,8 +375,6 @@ class FactoredModel:
         for attrs, preds in sd["states"]:
             m.add_state(attrs, preds)
         m.explore_count = GrowArray(np.int64, sd["explore_count"])
-        m.explore_streak = GrowArray(np.int64, sd.get("explore_streak", [0] * len(sd["states"])))
-        m.explore_moves = {(tuple(loc), tuple(tuple(t) for t in diff)) for loc, diff in sd.get("explore_moves", ())}
         # checkpoints from before the flag: every state counts as reached alive (as it did then)
         m.alive = GrowArray(bool, sd.get("alive", [True] * len(sd["states"])))
         for diff, preds in sd["options"]:

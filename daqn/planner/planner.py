@@ -92,20 +92,13 @@ class RMaxPlanner:
             would walk known, safe moves until the episode's step limit. There it explores
             instead (a random run that ends the episode sooner or finds something new). And
             once nothing is left to try anywhere, every budget grows by N_explore.
-        explore_patience: an explore budget also retires once this many explore runs in a row
-            from it found nothing new: no new abstract state, no move (a difference from that
-            location) that no explore run had found before. A state that differs from explored
-            ones only in what it carries then takes a few runs, not N_explore, unless its runs keep
-            finding things (a door its key opens). A new explore round restarts every count.
-            ``None``: budgets retire after N_explore runs only (the paper).
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
-                 explore_patience: int | None = None):
+                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state"):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -119,8 +112,7 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success, explore_scope=explore_scope,
-                           explore_patience=explore_patience)
+                           weak_success=weak_success, explore_scope=explore_scope)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
@@ -129,14 +121,15 @@ class RMaxPlanner:
         if explore_scope not in EXPLORE_SCOPES:
             raise ConfigError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
                              f"{', '.join(EXPLORE_SCOPES)}")
+        location = None
         self.shared_explore = explore_scope == "local"
-        # the location is the joint group (room, sector); an abstraction without one (a user's
-        # quadrants) has no objects to leave out: every state is its own location
-        self.location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
+        if explore_scope == "local":
+            # the location is the joint group (room, sector); an abstraction without one (a user's
+            # quadrants) has no objects to leave out: every state is its own location
+            location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=self.location if self.shared_explore else None,
-                                 explore_patience=explore_patience)
+                                 explore_location=location)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
@@ -180,7 +173,6 @@ class RMaxPlanner:
         """Every explore budget grows by N_explore (explore_scope=local)."""
         self.explore_rounds += 1
         self.vi.n_explore = self.config["n_explore"] * self.explore_rounds
-        self.model.explore_streak.view()[:] = 0
         self._dirty[True] = True
 
     def _stranded(self, state: int, best_q: float) -> bool:
@@ -314,26 +306,11 @@ class RMaxPlanner:
         if diff:
             self._discover(diff, choice.start_predicates)
         self.model.record_transition(choice.start_index, end, choice.option)
-        new_state = self.model.num_states > n_states
-        if choice.option == EXPLORE and self.vi.explore_patience is not None:
-            self._count_news(choice, diff, new_state)
         self.option_runs += 1
         self._dirty[True] = self._dirty[False] = True
         self.replan(True)
-        return {"diff": diff, "success": success, "new_state": new_state,
+        return {"diff": diff, "success": success, "new_state": self.model.num_states > n_states,
                 "new_option": self.model.num_options > n_opts}
-
-    def _count_news(self, choice: OptionChoice, diff, new_state: bool) -> None:
-        """``explore_patience``: an explore run that found a new state or move restarts its
-        group's count of runs without news; any other adds one to its start state's."""
-        m = self.model
-        move = (tuple(int(choice.start[i]) for i in self.location), diff)
-        if new_state or move not in m.explore_moves:
-            m.explore_moves.add(move)
-            groups = self.vi.explore_groups(m)
-            m.explore_streak.view()[groups == groups[choice.start_index]] = 0
-        else:
-            m.explore_streak[choice.start_index] += 1
 
     # ---------------------------------------------------------------- reporting
     def stats(self) -> dict:

@@ -44,14 +44,11 @@ class ValueIteration:
         explore_location: attribute indices of the location; given, states that an explore run
             cannot tell apart share one budget of ``n_explore`` runs (``explore_scope=local``,
             :mod:`daqn.planner.explore_scope`); ``None`` = one budget per state, the paper.
-        explore_patience: a budget also retires after this many explore runs in a row from it
-            found nothing new (``model.explore_streak``); ``None`` = only its N_explore, the paper.
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
-                 weak_success: float = 0.5, explore_location: tuple | None = None,
-                 explore_patience: int | None = None):
+                 weak_success: float = 0.5, explore_location: tuple | None = None):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -67,9 +64,6 @@ class ValueIteration:
         if explore_location is not None and not len(explore_location):
             raise ValueError("ValueIteration: explore_location needs at least one attribute index")
         self.explore_location = None if explore_location is None else tuple(int(i) for i in explore_location)
-        if explore_patience is not None and int(explore_patience) < 1:
-            raise ValueError(f"ValueIteration: explore_patience must be None or >= 1, got {explore_patience}")
-        self.explore_patience = None if explore_patience is None else int(explore_patience)
         self._groups_key, self._groups = None, np.zeros(0, np.int64)
         self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
         self.tol, self.max_iters = float(tol), int(max_iters)
@@ -93,16 +87,11 @@ class ValueIteration:
     def explore_active(self, model: FactoredModel) -> np.ndarray:
         """bool [S]: the state's explore option is still available."""
         a = self._structure(model)
-        shared = self.explore_location is not None and model.num_states
-        groups = self.explore_groups(model) if shared else None
-
-        def per_budget(values):  # a state's value summed over the states sharing its budget
-            return np.bincount(groups, weights=values)[groups] if shared else values
-
-        active = per_budget(model.explore_count.view()) < self.n_explore
-        if self.explore_patience is not None:
-            active &= per_budget(model.explore_streak.view()) < self.explore_patience
-        return active | (a["n_pairs_per_state"] == 0)
+        counts = model.explore_count.view()
+        if self.explore_location is not None:
+            groups = self.explore_groups(model)
+            counts = np.bincount(groups, weights=counts)[groups] if len(groups) else counts
+        return (counts < self.n_explore) | (a["n_pairs_per_state"] == 0)
 
     def explore_groups(self, model: FactoredModel) -> np.ndarray:
         """int64 [S]: the explore budget each state draws on (one per state without a location)."""
