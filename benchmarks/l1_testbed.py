@@ -47,7 +47,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     for item in overrides:
         key, value = item.split("=", 1)
         OmegaConf.update(cfg, key, yaml.safe_load(value), merge=True)
-    planner = make_planner(env.abstraction, cfg.planner, head_capacity=10**6, seed=seed)
+    planner = make_planner(env.abstraction, cfg.planner, head_capacity=10**6, seed=seed, projection=env.projection)
     oracle, gym_env, projection = OracleL0(env, seed=seed), gym_envs_of(env)[0], env.projection
     num_rooms = len(gym_env.grid_map.rooms)
     rng = np.random.default_rng(seed)
@@ -85,7 +85,8 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     return {"seed": seed, "overrides": list(overrides), "frames": t, "rooms": len(rooms),
             "all_rooms_at": t if len(rooms) == num_rooms else None, "frames_to_rooms": first,
             "states": planner.model.num_states, "explore_runs": int(planner.model.explore_count.view().sum()),
-            "explore_rounds": planner.explore_rounds, "episodes": episodes,
+            "explore_rounds": planner.explore_rounds, "predicted_states": planner.predicted_states,
+            "episodes": episodes,
             "fps": round(t / (time.perf_counter() - t0))}
 
 

@@ -64,8 +64,15 @@ class PlannerConfig:
     m_weak: Optional[int] = None
     weak_success: float = 0.5
     # who shares a state's N_explore explore runs: "state" (its own, the paper) or "local" (states
-    # that differ only in objects of other locations, daqn/planner/explore_scope.py)
+    # that differ only in objects of other locations, daqn/planner/explore_scope.py) or "location"
+    # (an attribute counts only at the locations where it changed)
     explore_scope: str = "state"
+    # an option's outcome distribution: "pooled" over the states it applies to (the paper) or
+    # "per_state", shrunk towards each state's own runs (daqn/planner/value_iteration.py)
+    outcomes: str = "pooled"
+    # a known option's outcome into a never-seen state: "stay" (worth no move) or "predicted" (the
+    # state joins the model, so the planner plans through key configurations not walked yet)
+    unseen_states: str = "stay"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

@@ -267,3 +267,40 @@ def test_unknown_scope_is_refused_by_the_config():
 
     with pytest.raises(InstantiationException, match="explore_scope='room' is unknown"):
         build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=room")
+
+
+def test_location_scope_keeps_an_attribute_only_where_it_changed():
+    attrs = np.array([STATES[n] for n in NAMES])
+    moves = [("at_key", "got_key"), ("door_left", "door_opened"), ("door_right", "door_opened_right")]
+    pairs = [(NAMES.index(a), NAMES.index(b)) for a, b in moves]
+    g = explore_groups(attrs, np.zeros((len(NAMES), 1), bool), pairs, LOCATION, only_where_changed=True)
+    same = lambda a, b: g[NAMES.index(a)] == g[NAMES.index(b)]  # noqa: E731
+    assert same("far", "far_with_key") and same("far", "far_after")  # nothing ever changed at (3, 0)
+    assert same("start", "start_with_key")  # keys held changed at the key and the doors, not here
+    assert not same("at_key", "got_key") and not same("door_left", "door_opened")  # they changed here
+    assert not same("start", "far")
+    with pytest.raises(Exception, match="explore_scope='room' is unknown"):
+        RMaxPlanner(5, 1, explore_scope="room", joint_attributes=[LOCATION])
+
+
+def test_predicted_states_join_the_model_through_known_options_only():
+    # attributes (room, flag): "room 0 -> 1" is learnt with flag 0 and "room 0 -> 2" always ended the
+    # episode; then (0, 1) is reached. Predicted: (1, 1) joins the model, (2, 1) does not
+    def planner(unseen):
+        p = RMaxPlanner(2, 1, m=2, n_explore=5, unseen_states=unseen, predicates=lambda a: np.array([False]))
+        go, fall = p.model.add_option(((0, 0, 1),), [False]), p.model.add_option(((0, 0, 2),), [False])
+        p.observe_state([0, 0], [False])
+        for _ in range(2):
+            p.record(p.choice_for([0, 0], [False], go), 0.0, [1, 0], [False], terminal=False)
+            p.record(p.choice_for([0, 0], [False], fall), 0.0, [2, 0], [False], terminal=True)
+        p.observe_state([0, 1], [False])
+        p.replan(True)
+        return p.model, p
+
+    (m_stay, stay), (m, predicted) = planner("stay"), planner("predicted")
+    assert (1, 1) not in m_stay.state_index and stay.predicted_states == 0
+    assert (1, 1) in m.state_index and m.alive[m.state_index[(1, 1)]] and predicted.predicted_states == 1
+    assert (2, 1) not in m.state_index  # its only outcome ended the episode
+    assert predicted.stats()["predicted_states"] == 1
+    with pytest.raises(Exception, match="unseen_states='guess' is unknown"):
+        RMaxPlanner(2, 1, unseen_states="guess")

@@ -247,3 +247,65 @@ def test_agent_maps_joint_attribute_names_and_refuses_unknown_ones():
     assert joint_group(rooms_only, ["room", "sector"]) == [0]  # the default keeps what exists
     with pytest.raises(ConfigError, match="'place'.*room, keys_held"):
         joint_group(rooms_only, ["room", "place"])  # a name of one's own must exist
+
+
+def locked_door_model():
+    """Attributes (room, door): "room 0 -> 1" succeeded in all 20 runs with the door open and
+    failed in all 10 with it shut (pooled: 2/3). Room 1 has a reward option worth 1 a run and
+    every explore option is retired. Returns ``(model, go, open_, shut)``."""
+    m = FactoredModel(2, 0)
+    open_, shut, past = m.add_state([0, 1], []), m.add_state([0, 0], []), m.add_state([1, 1], [])
+    m.add_state([1, 0], [])
+    go, paid = m.add_option(((0, 0, 1),), []), m.add_option(((0, 1, 1),), [])  # paid: stays in room 1
+    for _ in range(20):
+        m.record_outcome(go, ((0, 0, 1),), 0.0, False, start=open_)
+    for _ in range(10):
+        m.record_outcome(go, (), 0.0, False, start=shut)
+    for _ in range(10):
+        m.record_outcome(paid, (), 1.0, False, start=past)
+    for s in range(m.num_states):
+        m.explore_count[s], m.alive[s] = 5, True
+    return m, go, open_, shut
+
+
+def test_per_state_outcomes_see_an_option_fail_where_it_always_failed():
+    m, go, open_, shut = locked_door_model()
+    kw = dict(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000)
+    pooled, local = ValueIteration(**kw), ValueIteration(**kw, outcome_prior=5.0)
+    Vp, Vl = pooled.solve(m, None, True)[0], local.solve(m, None, True)[0]
+    assert Vp[shut] == pytest.approx(Vp[open_], rel=1e-9)  # pooled: the door makes no difference
+    assert Vl[open_] > 0.95 * Vp[open_]  # open: 20 of 20 here
+    # a failure stays put, so V = 0.9 p 10 / (1 - 0.9 (1 - p)): pooled p = 2/3, here (0 + 5 * 2/3) / 15
+    for V, p in ((Vp, 2 / 3), (Vl, (5 * 2 / 3) / 15)):
+        assert V[shut] == pytest.approx(0.9 * p * 10 / (1 - 0.9 * (1 - p)), rel=1e-6)
+    assert local.reaches_optimism(m, shut) and pooled.reaches_optimism(m, shut)
+    for _ in range(60):  # 70 failures here: (5 * 2/3) / 75 = 4.4% of moving on, below MIN_REACH
+        m.record_outcome(go, (), 0.0, False, start=shut)
+    assert local.solve(m, None, True)[0][shut] == pytest.approx(0.0, abs=1e-9)
+    assert pooled.solve(m, None, True)[0][shut] > 0.5 * Vp[shut]
+
+
+def test_per_state_outcome_counts_survive_a_checkpoint():
+    m, go, open_, shut = locked_door_model()
+    m2 = FactoredModel.from_state_dict(m.state_dict())
+    assert m2.pair_tries.tolist() == m.pair_tries.tolist() and m2.entry_count.tolist() == m.entry_count.tolist()
+    vi = ValueIteration(gamma=0.9, m=10, n_explore=5, tol=1e-10, max_iters=5000, outcome_prior=5.0)
+    np.testing.assert_allclose(vi.solve(m2, None)[0], vi.solve(m, None)[0])
+    with pytest.raises(ValueError, match="outcome_prior"):
+        ValueIteration(outcome_prior=0)
+
+
+def test_planner_counts_each_run_for_its_start_state():
+    from daqn.errors import ConfigError
+    from daqn.planner.planner import RMaxPlanner
+
+    planner = RMaxPlanner(2, 0, m=1, n_explore=0, outcomes="per_state")
+    assert planner.vi.outcome_prior == 5.0 and RMaxPlanner(2, 0).vi.outcome_prior is None  # default: the paper
+    planner.observe_state([0, 1], [])
+    go = planner.model.add_option(((0, 0, 1),), [])
+    choice = planner.choice_for([0, 1], [], go)
+    planner.record(choice, 0.0, [1, 1], [], terminal=False)
+    m = planner.model
+    assert m.pair_tries[m.pair_of(choice.start_index, go)] == 1 and m.entry_count.view().sum() == 1
+    with pytest.raises(ConfigError, match="outcomes='nearby' is unknown"):
+        RMaxPlanner(2, 0, outcomes="nearby")

@@ -48,7 +48,7 @@ class DAQNAgent:
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction
         self.spec = spec
-        self.planner = make_planner(spec, planner, network.head_capacity, seed)
+        self.planner = make_planner(spec, planner, network.head_capacity, seed, getattr(env, "projection", None))
         self._epsilons: list[float] = []
         # the L0 side: the skills that carry the options out (daqn/agents/skills.py)
         if l0 == "oracle":  # it plans on its own env's simulator: in-process envs only
@@ -180,8 +180,12 @@ class DAQNAgent:
         self.skills.load_state_dict(state)
 
 
-def make_planner(spec, planner, head_capacity: int, seed: int) -> RMaxPlanner:
-    """The L1 planner of an ``agent.planner`` config node for an abstraction ``spec``."""
+def make_planner(spec, planner, head_capacity: int, seed: int, projection=None) -> RMaxPlanner:
+    """The L1 planner of an ``agent.planner`` config node for an abstraction ``spec``; the env's
+    ``projection`` gives predicted states their predicates (``unseen_states=predicted``)."""
+    if planner.unseen_states == "predicted" and projection is None:
+        raise ConfigError("agent.planner.unseen_states=predicted needs the env's projection (env.projection), "
+                          "which gives a predicted state its predicates; this env has none")
     return RMaxPlanner(
         spec.num_attributes, spec.num_predicates, m=planner.m, n_explore=planner.n_explore,
         rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
@@ -189,6 +193,8 @@ def make_planner(spec, planner, head_capacity: int, seed: int) -> RMaxPlanner:
         min_epsilon=planner.min_epsilon, head_capacity=head_capacity, seed=seed,
         joint_attributes=[joint_group(spec, planner.joint_attributes)],
         m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
+        outcomes=planner.outcomes, unseen_states=planner.unseen_states,
+        predicates=None if projection is None else projection.predicates,
     )
 
 

@@ -116,6 +116,12 @@ class FactoredModel:
         self.pair_option: list[int] = []
         self.state_pairs: list[list[int]] = []
         self.pair_eval_results: list[deque] = []  # recent evaluation runs started in the pair's state
+        # runs of each pair's option started in the pair's state, and of each (pair, outcome):
+        # where an option behaves differently from one state to another (a door locked in this key
+        # configuration, a head that fails from this start), the pooled statistics cannot tell
+        self.pair_tries = GrowArray(np.int64)
+        self.entry_count = GrowArray(np.int64)
+        self._entry_of: dict[tuple, int] = {}  # (pair, outcome) -> entry
         self.entry_pair: list[int] = []
         self.entry_outcome: list[int] = []
         self.entry_next: list[int] = []
@@ -251,6 +257,8 @@ class FactoredModel:
 
     def _add_entry(self, pair: int, outcome: int) -> None:
         e = len(self.entry_pair)
+        self._entry_of[(pair, outcome)] = e
+        self.entry_count.append(0)
         self.entry_pair.append(pair)
         self.entry_outcome.append(outcome)
         self.entry_next.append(self._next_index(self.pair_state[pair], self.outcome_diff[outcome], e))
@@ -262,6 +270,7 @@ class FactoredModel:
         self.state_pairs[state_idx].append(p)
         self.option_pairs[option].append(p)
         self.pair_eval_results.append(deque(maxlen=self.success_window))
+        self.pair_tries.append(0)
         for out in self.option_outcomes[option].values():
             self._add_entry(p, out)
 
@@ -281,8 +290,9 @@ class FactoredModel:
         return out
 
     def record_outcome(self, option: int, diff: Diff, reward: float, terminal: bool,
-                       evaluation: bool = False) -> bool:
-        """Count one finished run of ``option`` that realised ``diff``; returns success."""
+                       evaluation: bool = False, start: int | None = None) -> bool:
+        """Count one finished run of ``option`` that realised ``diff``; returns success.
+        ``start``: the state index the run began in (counted for that (state, option) pair too)."""
         if not 0 <= option < self.num_options:
             raise IndexError(f"FactoredModel.record_outcome: no option {option} ({self.num_options} known)")
         diff = tuple(tuple(int(x) for x in t) for t in diff)
@@ -293,10 +303,18 @@ class FactoredModel:
         self.reward_sum[option] += float(reward)
         success = diff == self.option_diff[option]
         self.successes[option] += int(success)
+        if start is not None:
+            pair = self.pair_of(start, option)
+            self.pair_tries[pair] += 1
+            self.entry_count[self._entry_of[(pair, out)]] += 1
         if evaluation:
             self.eval_results[option].append(bool(success))
         self.stats_version += 1
         return success
+
+    def undiscovered_targets(self):
+        """``(attributes, entries)`` of every state an outcome leads to but that was never seen."""
+        return self._pending.items()
 
     def record_transition(self, start_idx: int, end_idx: int, option: int) -> None:
         """Remember an observed abstract transition (option -1 = explore) for graph export."""
@@ -341,6 +359,8 @@ class FactoredModel:
             "outcome_count": self.outcome_count.view().astype(np.float64),
             "outcome_terminal": self.outcome_terminal.view().astype(np.float64),
             "explore_count": self.explore_count.view(),
+            "pair_tries": self.pair_tries.view().astype(np.float64),
+            "entry_count": self.entry_count.view().astype(np.float64),
         }
 
     # ------------------------------------------------------------- checkpoint
@@ -367,6 +387,8 @@ class FactoredModel:
             # keyed by (state, option): replaying states then options orders pairs differently
             "pair_eval_results": {(s, o): list(r) for s, o, r in
                                   zip(self.pair_state, self.pair_option, self.pair_eval_results) if r},
+            "pair_outcomes": {(self.pair_state[p], self.outcome_option[out], self.outcome_diff[out]): c
+                              for (p, out), e in self._entry_of.items() if (c := int(self.entry_count[e]))},
         }
 
     @classmethod
@@ -392,4 +414,9 @@ class FactoredModel:
         # older checkpoints: no per-pair windows, or per-pair run counts ("pair_tries", retired) not read
         for (state, option), res in sd.get("pair_eval_results", {}).items():
             m.pair_eval_results[m.pair_of(state, option)].extend(res)
+        # older checkpoints have no per-state outcome counts: their pairs start from none
+        for (state, option, diff), count in sd.get("pair_outcomes", {}).items():
+            pair = m.pair_of(state, option)
+            m.pair_tries[pair] += count
+            m.entry_count[m._entry_of[(pair, m.option_outcomes[option][tuple(tuple(t) for t in diff)])]] += count
         return m

@@ -39,7 +39,9 @@ def head_of(option: int) -> int:
 def heads_needed(num_options: int) -> int:
     """L0 heads that ``num_options`` discovered options and the explore head take."""
     return num_options + 1
-EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
+EXPLORE_SCOPES = ("state", "local", "location")
+UNSEEN_STATES = ("stay", "predicted")  # what a known option's outcome into a never-seen state is worth
+OUTCOME_MODELS = {"pooled": None, "per_state": 5.0}  # name -> the pooled prior's weight in runs (ValueIteration)  # who shares an explore budget (see daqn.planner.explore_scope)
 PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
 
 
@@ -85,20 +87,32 @@ class RMaxPlanner:
         weak_success: the success rate below which an option is weak.
         explore_scope: ``"state"`` (the paper: every state has its own N_explore runs) or
             ``"local"`` (states an explore run cannot tell apart share them; needs a joint
-            location group, :mod:`daqn.planner.explore_scope`). With shared budgets a state
+            location group, :mod:`daqn.planner.explore_scope`) or ``"location"`` (the same, an
+            attribute counting only where it changed). With shared budgets a state
             can be *stranded*: no explore run, unknown option or reward is reachable from it
             in this episode (the options still to try start where only a new episode goes,
             e.g. "open the start room's door" after its key is used), and greedy option runs
             would walk known, safe moves until the episode's step limit. There it explores
             instead (a random run that ends the episode sooner or finds something new). And
             once nothing is left to try anywhere, every budget grows by N_explore.
+        unseen_states: ``"stay"``: a known option's outcome into a state never seen counts as no
+            move. ``"predicted"``: such states join the model as soon as a known option's outcome
+            that does not always end the episode leads to them from a state reached (or itself
+            predicted), so the planner plans through key configurations it has not walked yet
+            and explores where they differ; needs ``predicates``.
+        predicates: the abstraction's predicates of an abstract state (``Projection.predicates``),
+            for predicted states.
+        outcomes: ``"pooled"`` (the paper: an option's outcome distribution is one for every
+            state it applies to) or ``"per_state"`` (shrunk towards the runs from each state,
+            ``ValueIteration``'s ``outcome_prior``).
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state"):
+                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
+                 outcomes: str = "pooled", unseen_states: str = "stay", predicates=None):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -112,7 +126,8 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success, explore_scope=explore_scope)
+                           weak_success=weak_success, explore_scope=explore_scope, outcomes=outcomes,
+                           unseen_states=unseen_states)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
@@ -121,15 +136,25 @@ class RMaxPlanner:
         if explore_scope not in EXPLORE_SCOPES:
             raise ConfigError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
                              f"{', '.join(EXPLORE_SCOPES)}")
+        if outcomes not in OUTCOME_MODELS:
+            raise ConfigError(f"RMaxPlanner: outcomes={outcomes!r} is unknown; choose one of "
+                             f"{', '.join(OUTCOME_MODELS)}")
+        if unseen_states not in UNSEEN_STATES:
+            raise ConfigError(f"RMaxPlanner: unseen_states={unseen_states!r} is unknown; choose one of "
+                             f"{', '.join(UNSEEN_STATES)}")
+        self.predicates = predicates if unseen_states == "predicted" else None
+        self._predicted_key = None
+        self.predicted_states = 0  # states added by prediction (unseen_states=predicted)
         location = None
-        self.shared_explore = explore_scope == "local"
-        if explore_scope == "local":
+        self.shared_explore = explore_scope != "state"
+        if self.shared_explore:
             # the location is the joint group (room, sector); an abstraction without one (a user's
             # quadrants) has no objects to leave out: every state is its own location
             location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=location)
+                                 explore_location=location, outcome_prior=OUTCOME_MODELS[outcomes],
+                                 only_where_changed=explore_scope == "location")
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
@@ -154,6 +179,29 @@ class RMaxPlanner:
         if alive:
             self.model.alive[idx] = True
         return idx
+
+    def _add_predicted_states(self) -> None:
+        """unseen_states=predicted: add every never-seen state that a known option's live outcome
+        leads to from a state reached or predicted, until none is left (a closure: each new
+        state brings its own applicable options). Runs when the model's structure or its known
+        options changed."""
+        m = self.model
+        if self.predicates is None:
+            return
+        while True:
+            tries = m.tries.view().astype(np.float64)
+            key = (m.structure_version, int(self.vi.known_options(m, tries, True).sum()))
+            if key == self._predicted_key:
+                return
+            self._predicted_key = key
+            known = self.vi.known_options(m, tries, True)
+            count, term, alive = m.outcome_count.view(), m.outcome_terminal.view(), m.alive.view()
+            new = [target for target, entries in m.undiscovered_targets()
+                   if any(known[m.pair_option[m.entry_pair[e]]] and count[m.entry_outcome[e]] > term[m.entry_outcome[e]]
+                          and alive[m.pair_state[m.entry_pair[e]]] for e in entries)]
+            for target in new:
+                self.observe_state(target, self.predicates(np.asarray(target, np.int64)))
+            self.predicted_states += len(new)
 
     def _renew_spent_budgets(self) -> None:
         """explore_scope=local: once no explore run, unknown option or reward is left at any state
@@ -187,6 +235,7 @@ class RMaxPlanner:
         """Warm-started value iteration (R-Max when optimistic, else evaluation planning)."""
         t0 = time.perf_counter()
         if optimistic:
+            self._add_predicted_states()
             self._renew_spent_budgets()
         V, Q, sweeps = self.vi.solve(self.model, self._V[optimistic], optimistic)
         self._V[optimistic], self._Q[optimistic], self._dirty[optimistic] = V, Q, False
@@ -300,7 +349,8 @@ class RMaxPlanner:
         if choice.option == EXPLORE:
             self.model.explore_count[choice.start_index] += 1
         else:
-            success = self.model.record_outcome(choice.option, diff, reward, terminal, choice.evaluation)
+            success = self.model.record_outcome(choice.option, diff, reward, terminal, choice.evaluation,
+                                                 start=choice.start_index)
             if choice.evaluation:  # the report's per-(start state, option) windows
                 self.model.pair_eval_results[self.model.pair_of(choice.start_index, choice.option)].append(success)
         if diff:
@@ -328,6 +378,7 @@ class RMaxPlanner:
             "option_runs": self.option_runs,
             "stranded_runs": self.stranded_runs,
             "explore_rounds": self.explore_rounds,
+            "predicted_states": self.predicted_states,
             "vi_sweeps": self.last_sweeps,
             "vi_ms": self.last_replan_ms,
         }
@@ -348,6 +399,7 @@ class RMaxPlanner:
             "option_runs": self.option_runs,
             "stranded_runs": self.stranded_runs,
             "explore_rounds": self.explore_rounds,
+            "predicted_states": self.predicted_states,
             "evaluate_mode": self.evaluate_mode,
             "V": {k: v.copy() for k, v in self._V.items()},
         }
@@ -364,6 +416,8 @@ class RMaxPlanner:
         self.rng.bit_generator.state = sd["rng"]
         self.option_runs = sd["option_runs"]
         self.stranded_runs = sd.get("stranded_runs", 0)
+        self.predicted_states = sd.get("predicted_states", 0)
+        self._predicted_key = None
         # grown budgets belong to shared ones: a run resumed with explore_scope=state starts over at N
         self.explore_rounds = sd.get("explore_rounds", 1) if self.shared_explore else 1
         self.vi.n_explore = self.config["n_explore"] * self.explore_rounds

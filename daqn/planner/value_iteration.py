@@ -21,6 +21,8 @@ import numpy as np
 from daqn.planner.explore_scope import explore_groups
 from daqn.planner.model import UNDISCOVERED, FactoredModel
 
+MIN_REACH = 0.05  # with an outcome prior: an outcome less likely than this at a state leads nowhere
+
 
 class ValueIteration:
     """Solves the model's Bellman equation; caches index arrays between calls.
@@ -44,11 +46,19 @@ class ValueIteration:
         explore_location: attribute indices of the location; given, states that an explore run
             cannot tell apart share one budget of ``n_explore`` runs (``explore_scope=local``,
             :mod:`daqn.planner.explore_scope`); ``None`` = one budget per state, the paper.
+        only_where_changed: the groups keep an attribute only where it changed (``explore_scope=location``).
+        outcome_prior: ``None`` (the paper): an option's outcome distribution is pooled over every
+            state it applies to. A number C: at each state it is the pooled one shrunk towards the
+            runs started there, ``(n_here(d) + C p_pooled(d)) / (n_here + C)``. Why: an option that
+            works in most key configurations can fail in every run from one (its door is locked
+            there, a learned head fails from that start), and pooled, its 10% success kept the
+            planner walking a two-room loop to retry it until the episode's step limit.
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
-                 weak_success: float = 0.5, explore_location: tuple | None = None):
+                 weak_success: float = 0.5, explore_location: tuple | None = None,
+                 outcome_prior: float | None = None, only_where_changed: bool = False):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -61,9 +71,13 @@ class ValueIteration:
             raise ValueError(f"ValueIteration: need m_weak >= m and weak_success in [0, 1] "
                              f"(got m_weak={m_weak}, m={m}, weak_success={weak_success})")
         self.m_weak, self.weak_success = m_weak, float(weak_success)
+        if outcome_prior is not None and not outcome_prior > 0:
+            raise ValueError(f"ValueIteration: outcome_prior must be > 0 or None, got {outcome_prior}")
+        self.outcome_prior = None if outcome_prior is None else float(outcome_prior)
         if explore_location is not None and not len(explore_location):
             raise ValueError("ValueIteration: explore_location needs at least one attribute index")
         self.explore_location = None if explore_location is None else tuple(int(i) for i in explore_location)
+        self.only_where_changed = bool(only_where_changed)
         self._groups_key, self._groups = None, np.zeros(0, np.int64)
         self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
         self.tol, self.max_iters = float(tol), int(max_iters)
@@ -100,9 +114,20 @@ class ValueIteration:
         key = (id(model), model.num_states, len(model.transitions))
         if key != self._groups_key:
             self._groups = explore_groups(model.attrs_array, model.preds_array, model.transitions.keys(),
-                                          self.explore_location)
+                                          self.explore_location, self.only_where_changed)
             self._groups_key = key
         return self._groups
+
+    def outcome_probs(self, a: dict, st: dict) -> np.ndarray:
+        """float [E]: the probability of each (pair, outcome) entry (see ``outcome_prior``)."""
+        pooled = st["outcome_count"][a["entry_outcome"]] / np.maximum(st["tries"][a["entry_option"]], 1.0)
+        if self.outcome_prior is None:
+            return pooled
+        c = self.outcome_prior
+        p = (st["entry_count"] + c * pooled) / (st["pair_tries"][a["entry_pair"]] + c)
+        # the prior alone keeps a little weight on an outcome that never happened here, and a
+        # loop between two states multiplies it by 1 / (1 - gamma^2): below MIN_REACH it is gone
+        return np.where(p >= MIN_REACH, p, 0.0)
 
     def known_options(self, model: FactoredModel, tries: np.ndarray, optimistic: bool = True) -> np.ndarray:
         """bool [O]: the option's statistics are used (else it is worth R-Max, or excluded when
@@ -131,7 +156,8 @@ class ValueIteration:
         """True when known options lead from ``state`` to an explore run, an unknown option or
         a rewarding option (R-Max planning). An exact search: after a warm-started solve the
         value of a state cut off from all of them is only small, not zero. Outcomes that always
-        ended the episode lead nowhere (``solve`` gives them no weight either)."""
+        ended the episode lead nowhere (``solve`` gives them no weight either), nor, with an
+        ``outcome_prior``, outcomes below ``MIN_REACH`` at the pair's state."""
         a = self._structure(model)
         st = model.statistics()
         known = self.known_options(model, st["tries"], True)[a["pair_option"]]
@@ -140,6 +166,8 @@ class ValueIteration:
         if len(a["entry_pair"]):
             count = st["outcome_count"][a["entry_outcome"]]
             step &= (count > 0) & (st["outcome_terminal"][a["entry_outcome"]] < count)
+            if self.outcome_prior is not None:
+                step &= self.outcome_probs(a, st) > 0
         frm = a["pair_state"][a["entry_pair"][step]]
         to = np.where(a["entry_next"][step] == UNDISCOVERED, frm, a["entry_next"][step])
         reached = np.zeros(model.num_states, bool)
@@ -191,10 +219,9 @@ class ValueIteration:
             e_next = a["entry_next"][keep]
             e_next = np.where(e_next == UNDISCOVERED, a["pair_state"][e_pair], e_next)
             e_out = a["entry_outcome"][keep]
-            e_opt = a["entry_option"][keep]
             cnt = st["outcome_count"][e_out]
             term = np.divide(st["outcome_terminal"][e_out], cnt, out=np.zeros_like(cnt), where=cnt > 0)
-            w = self.gamma * cnt / np.maximum(tries[e_opt], 1.0) * (1.0 - term)
+            w = self.gamma * self.outcome_probs(a, st)[keep] * (1.0 - term)
         else:
             e_pair = e_next = np.zeros(0, np.int64)
             w = np.zeros(0)
