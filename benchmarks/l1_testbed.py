@@ -8,8 +8,10 @@ frames/s on one core), so a change to L1 exploration can be weighed on several s
 minutes. Option runs end as daqn-train ends them (the abstract state changes, the episode ends,
 or 500 steps); explore runs act uniformly at random, options play the oracle's plan.
 
-On the original map, seed 0 / 1: all 24 rooms at 1.855M / 2.047M frames here against 1.90M /
-2.05M through daqn-train with ``agent.l0=oracle`` (the RNG streams differ).
+On the original map, seeds 0-4: all 24 rooms at 0.509M / 1.074M / 0.969M / 2.337M / 1.118M with
+the preset of 2026-12-22 (predicted states, location budgets, per-state outcomes); the planner
+before needed 1.855M / 2.047M / 1.988M / 1.219M / 1.958M here, and 1.90M / 2.05M on seeds 0 / 1
+through daqn-train with ``agent.l0=oracle`` (the RNG streams differ).
 
 Run (the original maps from the authors' repository, see docs/results.md)::
 
@@ -17,7 +19,7 @@ Run (the original maps from the authors' repository, see docs/results.md)::
         --seeds 0,1 planner.n_explore=50
 
 Prints one JSON line per seed: frames to each number of rooms, to all of them, explore runs,
-episodes, frames/s.
+renewals, predicted states, episodes, frames/s.
 """
 from __future__ import annotations
 

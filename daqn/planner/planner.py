@@ -39,9 +39,11 @@ def head_of(option: int) -> int:
 def heads_needed(num_options: int) -> int:
     """L0 heads that ``num_options`` discovered options and the explore head take."""
     return num_options + 1
-EXPLORE_SCOPES = ("state", "local", "location")
+
+
+EXPLORE_SCOPES = ("state", "local", "location")  # who shares an explore budget (see daqn.planner.explore_scope)
 UNSEEN_STATES = ("stay", "predicted")  # what a known option's outcome into a never-seen state is worth
-OUTCOME_MODELS = {"pooled": None, "per_state": 5.0}  # name -> the pooled prior's weight in runs (ValueIteration)  # who shares an explore budget (see daqn.planner.explore_scope)
+OUTCOME_MODELS = {"pooled": None, "per_state": 5.0}  # name -> the pooled prior's weight in runs (ValueIteration)
 PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
 
 
@@ -189,12 +191,11 @@ class RMaxPlanner:
         if self.predicates is None:
             return
         while True:
-            tries = m.tries.view().astype(np.float64)
-            key = (m.structure_version, int(self.vi.known_options(m, tries, True).sum()))
+            known = self.vi.known_options(m, m.tries.view().astype(np.float64), True)
+            key = (m.structure_version, int(known.sum()))
             if key == self._predicted_key:
                 return
             self._predicted_key = key
-            known = self.vi.known_options(m, tries, True)
             count, term, alive = m.outcome_count.view(), m.outcome_terminal.view(), m.alive.view()
             new = [target for target, entries in m.undiscovered_targets()
                    if any(known[m.pair_option[m.entry_pair[e]]] and count[m.entry_outcome[e]] > term[m.entry_outcome[e]]
