@@ -64,8 +64,7 @@ class PlannerConfig:
     m_weak: Optional[int] = None
     weak_success: float = 0.5
     # who shares a state's N_explore explore runs: "state" (its own, the paper) or "local" (states
-    # that differ only in objects of other locations, daqn/planner/explore_scope.py) or "location"
-    # (an attribute counts only at the locations where it changed)
+    # that differ only in objects of other locations, daqn/planner/explore_scope.py)
     explore_scope: str = "state"
     # an option's outcome distribution: "pooled" over the states it applies to (the paper) or
     # "per_state", shrunk towards each state's own runs (daqn/planner/value_iteration.py)

@@ -269,20 +269,6 @@ def test_unknown_scope_is_refused_by_the_config():
         build_agent("env=toy_mr", "agent.l0=oracle", "agent.planner.explore_scope=room")
 
 
-def test_location_scope_keeps_an_attribute_only_where_it_changed():
-    attrs = np.array([STATES[n] for n in NAMES])
-    moves = [("at_key", "got_key"), ("door_left", "door_opened"), ("door_right", "door_opened_right")]
-    pairs = [(NAMES.index(a), NAMES.index(b)) for a, b in moves]
-    g = explore_groups(attrs, np.zeros((len(NAMES), 1), bool), pairs, LOCATION, only_where_changed=True)
-    same = lambda a, b: g[NAMES.index(a)] == g[NAMES.index(b)]  # noqa: E731
-    assert same("far", "far_with_key") and same("far", "far_after")  # nothing ever changed at (3, 0)
-    assert same("start", "start_with_key")  # keys held changed at the key and the doors, not here
-    assert not same("at_key", "got_key") and not same("door_left", "door_opened")  # they changed here
-    assert not same("start", "far")
-    with pytest.raises(Exception, match="explore_scope='room' is unknown"):
-        RMaxPlanner(5, 1, explore_scope="room", joint_attributes=[LOCATION])
-
-
 def test_predicted_states_join_the_model_through_known_options_only():
     # attributes (room, flag): "room 0 -> 1" is learnt with flag 0 and "room 0 -> 2" always ended the
     # episode; then (0, 1) is reached. Predicted: (1, 1) joins the model, (2, 1) does not

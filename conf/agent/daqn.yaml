@@ -15,11 +15,10 @@ l0: dqn
 planner:
   m: "${per_env:${env.name}, {four_rooms: 20}, 100}"          # tries before an option is known (paper: 100)
   n_explore: "${per_env:${env.name}, {four_rooms: 50}, 100}"  # explore runs per state (paper: 100)
-  # states an explore run cannot tell apart share their explore runs; on Toy MR an attribute
-  # counts only where it changed, and the planner walks predicted states (a known option's outcome
-  # in a key configuration not walked yet) with each state's own outcome statistics: the oracle
-  # L0 finds the 24 rooms in 0.51M-1.15M frames against 1.22M-2.05M (docs/results.md, "The tail is L1's")
-  explore_scope: "${per_env:${env.name}, {toy_mr: location}, local}"
+  explore_scope: local  # states an explore run cannot tell apart share their explore runs
+  # on Toy MR the planner walks predicted states (a known option's outcome in a key configuration
+  # not walked yet) with each state's own outcome statistics: the oracle L0 finds the 24 rooms in
+  # 0.80M-1.16M frames against 1.22M-2.05M (docs/results.md, "The tail is L1's")
   unseen_states: "${per_env:${env.name}, {toy_mr: predicted}, stay}"
   outcomes: "${per_env:${env.name}, {toy_mr: per_state}, pooled}"
   m_weak: 300           # an option failing its evaluation runs keeps its R-Max value for 300 tries

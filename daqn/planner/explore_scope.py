@@ -17,20 +17,13 @@ of every other location's groups; everything else that ever changed is kept ever
 until a key has been both picked up and spent somewhere else, holding it makes every state new
 (the paper's behaviour), and after that a location reached with a new number of keys held, or
 with a changed object of its own, still starts a new group.
-
-``explore_scope=location`` keeps an attribute only at the locations where it changed, the keys
-held included: what the keys in hand allow at a door is in its predicates. Every new key count
-then re-opened no budget anywhere but at keys and doors, which suits a planner that walks
-predicted states to them (``unseen_states=predicted``); with "stay" a state in a new key
-configuration would see nothing to do.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
-def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location,
-                   only_where_changed: bool = False) -> np.ndarray:
+def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location) -> np.ndarray:
     """Group id per state (int64 [S]); states with the same id share one explore budget.
 
     Args:
@@ -38,7 +31,6 @@ def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location,
         preds: bool [S, M] their predicates.
         transitions: iterable of observed ``(from_state, to_state)`` index pairs.
         location: attribute indices that form the location (room, sector).
-        only_where_changed: keep every attribute only where it changed (``explore_scope=location``).
     """
     attrs = np.asarray(attrs, np.int64)
     S, N = attrs.shape
@@ -60,7 +52,7 @@ def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location,
         # an object only ever changes together with an attribute that changed at more locations
         most = np.where(changed, n_at[None], 0).max(1)  # [T]
         obj = (n_at > 0) & ~(changed & (most[:, None] <= n_at[None])).any(0)
-        relevant = at[loc_id] if only_where_changed else (n_at > 0)[None] & ~(obj[None] & ~at[loc_id])
+        relevant = (n_at > 0)[None] & ~(obj[None] & ~at[loc_id])
     masked = np.where(relevant, attrs[:, other], np.iinfo(np.int64).min)
     key = np.concatenate([loc_id[:, None], np.asarray(preds, np.int64).reshape(S, -1), masked], axis=1)
     _, group = np.unique(key, axis=0, return_inverse=True)

@@ -41,7 +41,7 @@ def heads_needed(num_options: int) -> int:
     return num_options + 1
 
 
-EXPLORE_SCOPES = ("state", "local", "location")  # who shares an explore budget (see daqn.planner.explore_scope)
+EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
 UNSEEN_STATES = ("stay", "predicted")  # what a known option's outcome into a never-seen state is worth
 OUTCOME_MODELS = {"pooled": None, "per_state": 5.0}  # name -> the pooled prior's weight in runs (ValueIteration)
 PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
@@ -89,8 +89,7 @@ class RMaxPlanner:
         weak_success: the success rate below which an option is weak.
         explore_scope: ``"state"`` (the paper: every state has its own N_explore runs) or
             ``"local"`` (states an explore run cannot tell apart share them; needs a joint
-            location group, :mod:`daqn.planner.explore_scope`) or ``"location"`` (the same, an
-            attribute counting only where it changed). With shared budgets a state
+            location group, :mod:`daqn.planner.explore_scope`). With shared budgets a state
             can be *stranded*: no explore run, unknown option or reward is reachable from it
             in this episode (the options still to try start where only a new episode goes,
             e.g. "open the start room's door" after its key is used), and greedy option runs
@@ -155,8 +154,7 @@ class RMaxPlanner:
             location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=location, outcome_prior=OUTCOME_MODELS[outcomes],
-                                 only_where_changed=explore_scope == "location")
+                                 explore_location=location, outcome_prior=OUTCOME_MODELS[outcomes])
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)

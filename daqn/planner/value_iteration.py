@@ -46,7 +46,6 @@ class ValueIteration:
         explore_location: attribute indices of the location; given, states that an explore run
             cannot tell apart share one budget of ``n_explore`` runs (``explore_scope=local``,
             :mod:`daqn.planner.explore_scope`); ``None`` = one budget per state, the paper.
-        only_where_changed: the groups keep an attribute only where it changed (``explore_scope=location``).
         outcome_prior: ``None`` (the paper): an option's outcome distribution is pooled over every
             state it applies to. A number C: at each state it is the pooled one shrunk towards the
             runs started there, ``(n_here(d) + C p_pooled(d)) / (n_here + C)``. Why: an option that
@@ -58,7 +57,7 @@ class ValueIteration:
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
                  weak_success: float = 0.5, explore_location: tuple | None = None,
-                 outcome_prior: float | None = None, only_where_changed: bool = False):
+                 outcome_prior: float | None = None):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -77,7 +76,6 @@ class ValueIteration:
         if explore_location is not None and not len(explore_location):
             raise ValueError("ValueIteration: explore_location needs at least one attribute index")
         self.explore_location = None if explore_location is None else tuple(int(i) for i in explore_location)
-        self.only_where_changed = bool(only_where_changed)
         self._groups_key, self._groups = None, np.zeros(0, np.int64)
         self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
         self.tol, self.max_iters = float(tol), int(max_iters)
@@ -114,7 +112,7 @@ class ValueIteration:
         key = (id(model), model.num_states, len(model.transitions))
         if key != self._groups_key:
             self._groups = explore_groups(model.attrs_array, model.preds_array, model.transitions.keys(),
-                                          self.explore_location, self.only_where_changed)
+                                          self.explore_location)
             self._groups_key = key
         return self._groups
 
