@@ -8,8 +8,8 @@ frames/s on one core), so a change to L1 exploration can be weighed on several s
 minutes. Option runs end as daqn-train ends them (the abstract state changes, the episode ends,
 or 500 steps); explore runs act uniformly at random, options play the oracle's plan.
 
-On the original map, seeds 0-4: all 24 rooms at 0.509M / 1.074M / 0.969M / 2.337M / 1.118M with
-the preset of 2026-12-22 (predicted states, location budgets, per-state outcomes); the planner
+On the original map, seeds 0-4: all 24 rooms at 1.129M / 1.158M / 0.918M / 1.138M / 0.795M with
+the preset of 2026-12-22 (predicted states, per-state outcomes); the planner
 before needed 1.855M / 2.047M / 1.988M / 1.219M / 1.958M here, and 1.90M / 2.05M on seeds 0 / 1
 through daqn-train with ``agent.l0=oracle`` (the RNG streams differ).
 
