@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from daqn.errors import ConfigError
-from daqn.planner.model import FactoredModel, apply_diff, diff_between
+from daqn.planner.model import UNDISCOVERED, FactoredModel, apply_diff, diff_between
 from daqn.planner.value_iteration import ValueIteration
 
 EXPLORE = -1  # option id of a state's explore option
@@ -194,10 +194,13 @@ class RMaxPlanner:
             if key == self._predicted_key:
                 return
             self._predicted_key = key
-            count, term, alive = m.outcome_count.view(), m.outcome_terminal.view(), m.alive.view()
-            new = [target for target, entries in m.undiscovered_targets()
-                   if any(known[m.pair_option[m.entry_pair[e]]] and count[m.entry_outcome[e]] > term[m.entry_outcome[e]]
-                          and alive[m.pair_state[m.entry_pair[e]]] for e in entries)]
+            a = self.vi._structure(m)  # the entry arrays of this structure, cached for the solve that follows
+            e_pair, e_out = a["entry_pair"], a["entry_outcome"]
+            count, term = m.outcome_count.view()[e_out], m.outcome_terminal.view()[e_out]
+            live = ((a["entry_next"] == UNDISCOVERED) & known[a["entry_option"]] & (count > term)
+                    & m.alive.view()[a["pair_state"][e_pair]]) if len(e_pair) else np.zeros(0, bool)
+            new = {apply_diff(m.state_attrs[m.pair_state[e_pair[e]]], m.outcome_diff[e_out[e]])
+                   for e in np.flatnonzero(live)}
             for target in new:
                 self.observe_state(target, self.predicates(np.asarray(target, np.int64)))
             self.predicted_states += len(new)
