@@ -292,7 +292,8 @@ class FactoredModel:
     def record_outcome(self, option: int, diff: Diff, reward: float, terminal: bool,
                        evaluation: bool = False, start: int | None = None) -> bool:
         """Count one finished run of ``option`` that realised ``diff``; returns success.
-        ``start``: the state index the run began in (counted for that (state, option) pair too)."""
+        ``start``: the state index the run began in (counted for that (state, option) pair too,
+        and an evaluation run in the pair's window)."""
         if not 0 <= option < self.num_options:
             raise IndexError(f"FactoredModel.record_outcome: no option {option} ({self.num_options} known)")
         diff = tuple(tuple(int(x) for x in t) for t in diff)
@@ -307,14 +308,12 @@ class FactoredModel:
             pair = self.pair_of(start, option)
             self.pair_tries[pair] += 1
             self.entry_count[self._entry_of[(pair, out)]] += 1
+            if evaluation:
+                self.pair_eval_results[pair].append(bool(success))
         if evaluation:
             self.eval_results[option].append(bool(success))
         self.stats_version += 1
         return success
-
-    def undiscovered_targets(self):
-        """``(attributes, entries)`` of every state an outcome leads to but that was never seen."""
-        return self._pending.items()
 
     def record_transition(self, start_idx: int, end_idx: int, option: int) -> None:
         """Remember an observed abstract transition (option -1 = explore) for graph export."""

@@ -351,10 +351,9 @@ class RMaxPlanner:
         if choice.option == EXPLORE:
             self.model.explore_count[choice.start_index] += 1
         else:
+            # counted for its start state too (per-state outcomes, the report's per-pair windows)
             success = self.model.record_outcome(choice.option, diff, reward, terminal, choice.evaluation,
                                                  start=choice.start_index)
-            if choice.evaluation:  # the report's per-(start state, option) windows
-                self.model.pair_eval_results[self.model.pair_of(choice.start_index, choice.option)].append(success)
         if diff:
             self._discover(diff, choice.start_predicates)
         self.model.record_transition(choice.start_index, end, choice.option)
