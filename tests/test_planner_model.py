@@ -69,6 +69,21 @@ def test_applicability_is_incremental_and_matches_brute_force():
     assert len(m.entry_pair) == n_entries
 
 
+def test_option_goals_follow_the_brute_force_and_see_a_goal_state_added_later():
+    rng = np.random.default_rng(1)
+    m = random_model(rng, n_states=25, n_opts=10, runs=0)
+
+    def brute(s):
+        options = sorted(m.applicable_options(s))
+        return options, [m.state_index.get(m.goal_of(s, o), -1) for o in options]
+
+    assert all(m.option_goals(s) == brute(s) for s in range(m.num_states))
+    s, o = next((s, o) for s in range(m.num_states) for o, g in zip(*m.option_goals(s)) if g == -1)
+    goal = m.add_state(m.goal_of(s, o), m.state_preds[s])  # the goal state is seen: the table follows
+    assert dict(zip(*m.option_goals(s)))[o] == goal
+    assert all(m.option_goals(t) == brute(t) for t in range(m.num_states))
+
+
 def test_new_state_resolves_pending_outcomes():
     m = FactoredModel(1, 0)
     s0 = m.add_state([0], [])

@@ -18,6 +18,7 @@ Example:
 """
 from __future__ import annotations
 
+from bisect import bisect_left
 from typing import Callable
 
 import numpy as np
@@ -108,19 +109,20 @@ class OptionRelabeler:
         mc_return = batch.get("mc_return")
         steps_left = batch.get("run_steps_left").reshape(n)
         new_head, new_reward, new_success, picked = [], [], [], []
-        for i in rows.tolist():
+        for i, u in zip(rows.tolist(), self.rng.random(rows.size).tolist()):
             s = start[i]
             if s < 0:
                 continue
-            candidates = [o for o in model.applicable_options(s) if head_of(o) < heads]
-            if not candidates:
+            options, goals = model.option_goals(s)  # increasing: the first k have a head (head_of(o) = o + 1)
+            k = bisect_left(options, heads - 1)
+            if k == 0:
                 continue
-            o = candidates[int(self.rng.integers(len(candidates)))]
-            goal = model.goal_of(s, o)
+            j = int(u * k)
+            goal = goals[j]  # -1: a goal state not seen yet, so neither the next nor the last state
             picked.append(i)
-            new_head.append(head_of(o))
-            new_reward.append(float(nxt[i] >= 0 and model.state_attrs[nxt[i]] == goal))
-            new_success.append(float(end[i] >= 0 and model.state_attrs[end[i]] == goal))
+            new_head.append(head_of(options[j]))
+            new_reward.append(float(goal >= 0 and nxt[i] == goal))
+            new_success.append(float(goal >= 0 and end[i] == goal))
         if not picked:
             return batch
         dev = option.device

@@ -88,8 +88,7 @@ class SuccessReplay:
         heads = []
         for p in pairs.tolist():
             s, e = divmod(p, width)
-            goal = model.state_attrs[e]
-            option = next((o for o in model.applicable_options(s) if model.goal_of(s, o) == goal), None)
+            option = next((o for o, goal in zip(*model.option_goals(s)) if goal == e), None)
             heads.append(-1 if option is None else head_of(option))
         heads = torch.tensor(heads, dtype=torch.int64)
         known = heads >= 0

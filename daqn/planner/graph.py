@@ -45,7 +45,7 @@ def to_networkx(planner: RMaxPlanner, describe=None) -> nx.DiGraph:
     for (s, t), info in m.transitions.items():
         opts = sorted(info["options"])
         # discovered options from s whose goal is t (whether or not they were the ones run)
-        aimed = [o for o in m.applicable_options(s) if m.goal_of(s, o) == m.state_attrs[t]]
+        aimed = [o for o, goal in zip(*m.option_goals(s)) if goal == t]
         tries = int(sum(m.tries[o] for o in aimed))
         succ = int(sum(m.successes[o] for o in aimed))
         rates = [r for r in (m.success_rate(o) for o in aimed) if r is not None]

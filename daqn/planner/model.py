@@ -130,6 +130,8 @@ class FactoredModel:
         self.transitions: dict[tuple, dict] = {}
         self.structure_version = 0  # bumped on every structural change
         self.stats_version = 0  # bumped on every count change
+        self._goals: dict[int, tuple[list[int], list[int]]] = {}  # option_goals, per state
+        self._goals_version = -1
 
     # ------------------------------------------------------------------ states
     @property
@@ -242,6 +244,19 @@ class FactoredModel:
 
     def goal_of(self, state_idx: int, option: int) -> tuple:
         return apply_diff(self.state_attrs[state_idx], self.option_diff[option])
+
+    def option_goals(self, state_idx: int) -> tuple[list[int], list[int]]:
+        """The options that apply at a state, in increasing order, and the index of each one's
+        goal state (-1 while that state has not been seen). Kept until the structure changes:
+        the relabeler asks it for every row it rewrites."""
+        if self._goals_version != self.structure_version:
+            self._goals, self._goals_version = {}, self.structure_version
+        goals = self._goals.get(state_idx)
+        if goals is None:
+            options = sorted(self.applicable_options(state_idx))
+            find = self.state_index.get
+            goals = self._goals[state_idx] = (options, [find(self.goal_of(state_idx, o), -1) for o in options])
+        return goals
 
     # ---------------------------------------------------------------- outcomes
     def _next_index(self, state_idx: int, diff: Diff, entry: int) -> int:
