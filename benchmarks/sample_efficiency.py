@@ -71,6 +71,10 @@ RECIPE_COMPONENTS = {
     "relabel": "agent.relabel_fraction=0.0",
     "sibling_heads": "agent.network.head_init=fresh",
     "weak_retries": "agent.planner.m_weak=null",
+    # added to the recipe on 2026-12-18 (the repeat guard) and 2026-12-22 (the planner's two)
+    "repeat_guard": "agent.acting=epsilon_greedy",
+    "predicted_states": "agent.planner.unseen_states=stay",
+    "per_state_outcomes": "agent.planner.outcomes=pooled",
 }
 
 

@@ -96,7 +96,7 @@ def test_sample_efficiency_commands_carry_the_overrides():
     ablation = {c[c.index("agent=daqn") + 1]: {a for a in c if a.startswith("agent.") and "name=" not in a}
                 for c in commands(exp["ablation"], "0,1", Path("/tmp/se"))}
     assert ablation.pop("agent.name=daqn_full") == set()  # agent=daqn itself
-    assert len(ablation) == 5 and all(len(parts) == 1 for parts in ablation.values())
+    assert len(ablation) == len(RECIPE_COMPONENTS) and all(len(parts) == 1 for parts in ablation.values())
     assert {next(iter(p)) for p in ablation.values()} == set(RECIPE_COMPONENTS.values())
     # leaving a component out restores the paper's setting: the schema's default (agent=daqn_paper's)
     import yaml
