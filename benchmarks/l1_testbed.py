@@ -19,7 +19,10 @@ Run (the original maps from the authors' repository, see docs/results.md)::
         --seeds 0,1 planner.n_explore=50
 
 Prints one JSON line per seed: frames to each number of rooms, to all of them, explore runs,
-renewals, predicted states, episodes, frames/s.
+renewals, predicted states, episodes, frames/s. ``--eval-every 250000`` also evaluates the planner
+with the oracle's skills as daqn-train's ``eval=original`` does (12,500 steps at L0 epsilon
+0.001, episodes cut at 4,500 steps) and runs on to ``--frames``: the evaluation reward at each
+check, the first check at 0.95 or more and the lowest after it.
 """
 from __future__ import annotations
 
@@ -39,12 +42,59 @@ from daqn.presets import preset_config
 
 STEP_CAP = 500  # env.step_cap: an option run's longest
 MAX_STEPS = 10_000  # env.max_steps of conf/env/toy_mr.yaml
+EVAL_FRAMES, EVAL_EPSILON, EVAL_MAX_STEPS = 12_500, 0.001, 4_500  # conf/eval/original.yaml
 
 
-def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), preset: str = "daqn") -> dict:
-    """One seed until every room is found or ``frames`` env steps; the result as a dict."""
+def evaluate(planner, env, oracle, rng, frames: int, max_steps: int) -> float:
+    """Mean episode reward of ``frames`` evaluation steps, as daqn-train evaluates: the planner
+    over its evaluation options (explore where it has none), the oracle's skills at its epsilon,
+    episodes cut at ``max_steps``; the planner is restored afterwards."""
+    before = planner.state_dict()
+    gym_env, projection = gym_envs_of(env)[0], env.projection
+    _, info = gym_env.reset(seed=int(rng.integers(2**31)))
+    state, preds = project(projection, info)
+    planner.observe_state(state, preds)
+    returns, ret, t, episode_steps = [], 0.0, 0, 0
+    while t < frames:
+        choice = planner.choose(state, preds, evaluate=True)
+        run_return, steps = 0.0, 0
+        while True:
+            action = int(rng.integers(4)) if choice.option == EXPLORE else oracle.action_for(0, choice.start, choice.goal)
+            _, reward, terminated, truncated, info = gym_env.step(action)
+            t, steps, episode_steps, ret, run_return = t + 1, steps + 1, episode_steps + 1, ret + reward, run_return + reward
+            state, preds = project(projection, info)
+            ended = terminated or truncated or episode_steps >= max_steps
+            if ended or t >= frames or steps >= STEP_CAP or (state != choice.start).any():
+                break
+        planner.record(choice, run_return, state, preds, bool(terminated))
+        if ended:
+            returns.append(ret)
+            ret, episode_steps = 0.0, 0
+            _, info = gym_env.reset()
+            state, preds = project(projection, info)
+            planner.observe_state(state, preds)
+    planner.load_state_dict(before)
+    return sum(returns) / len(returns) if returns else ret
+
+
+def project(projection, info) -> tuple[np.ndarray, np.ndarray]:
+    a, p = projection.project(info)
+    return np.asarray(a, np.int64).reshape(-1), np.asarray(p, bool).reshape(-1)
+
+
+def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), preset: str = "daqn",
+        eval_every: int = 0, eval_frames: int = EVAL_FRAMES, eval_epsilon: float = EVAL_EPSILON,
+        eval_from: int = 0) -> dict:
+    """One seed until every room is found or ``frames`` env steps; the result as a dict. With
+    ``eval_every``, an evaluation every ``eval_every`` steps (``eval=original``'s protocol by
+    default; the first at ``eval_from`` when given), and the run goes on to ``frames`` after the
+    last room."""
     files = {k: v for k, v in (("map_file", map_file), ("sector_file", sector_file)) if v}
     env = make_env("toy_mr", seed=seed, lives=1, max_steps=MAX_STEPS, step_cap=STEP_CAP, **files)
+    if eval_every:
+        eval_env = make_env("toy_mr", seed=seed + 1, lives=1, max_steps=EVAL_MAX_STEPS, step_cap=STEP_CAP, **files)
+        eval_oracle, eval_rng = OracleL0(eval_env, seed=seed + 1, epsilon=eval_epsilon), np.random.default_rng(seed + 1)
+    evals, next_eval = {}, eval_from or eval_every
     cfg = preset_config(preset, "toy_mr").agent
     for item in overrides:
         key, value = item.split("=", 1)
@@ -55,15 +105,22 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     rng = np.random.default_rng(seed)
 
     def abstract_of(info):
-        a, p = projection.project(info)
-        return np.asarray(a, np.int64).reshape(-1), np.asarray(p, bool).reshape(-1)
+        return project(projection, info)
 
     _, info = gym_env.reset(seed=seed)
     state, preds = abstract_of(info)
     planner.observe_state(state, preds)
     rooms, first, t, episodes, episode_steps, episode_start = {int(state[0])}, {1: 0}, 0, 0, 0, True
     t0 = time.perf_counter()
-    while t < frames and len(rooms) != num_rooms:
+
+    def evaluate_due() -> None:
+        nonlocal next_eval
+        while eval_every and t >= next_eval:
+            evals[next_eval] = round(evaluate(planner, eval_env, eval_oracle, eval_rng, eval_frames, EVAL_MAX_STEPS), 3)
+            next_eval += eval_every
+
+    while t < frames and (eval_every or len(rooms) != num_rooms):
+        evaluate_due()
         choice = planner.choose(state, preds, episode_start=episode_start)
         episode_start, ret, steps = False, 0.0, 0
         while True:
@@ -83,12 +140,19 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
             state, preds = abstract_of(info)
             planner.observe_state(state, preds)
             episodes, episode_steps, episode_start = episodes + 1, 0, True
+    if eval_every:
+        evaluate_due()  # the checks the last option run reached
+        eval_env.close()
     env.close()
+    high = [f for f, r in evals.items() if r >= 0.95]
     return {"seed": seed, "overrides": list(overrides), "frames": t, "rooms": len(rooms),
-            "all_rooms_at": t if len(rooms) == num_rooms else None, "frames_to_rooms": first,
+            "all_rooms_at": first.get(num_rooms), "frames_to_rooms": first,
             "states": planner.model.num_states, "explore_runs": int(planner.model.explore_count.view().sum()),
             "explore_rounds": planner.explore_rounds, "predicted_states": planner.predicted_states,
             "episodes": episodes,
+            **({"evals": evals, "first_eval_0.95_at": high[0] if high else None,
+                "lowest_eval_after": min((r for f, r in evals.items() if high and f > high[0]), default=None)}
+               if eval_every else {}),
             "fps": round(t / (time.perf_counter() - t0))}
 
 
@@ -100,9 +164,15 @@ def main(argv=None) -> None:
     parser.add_argument("--map", default=None, help="map file (default: the project's Toy MR map)")
     parser.add_argument("--sectors", default=None, help="sector file of --map")
     parser.add_argument("--preset", default="daqn")
+    parser.add_argument("--eval-every", type=float, default=0,
+                        help="evaluate every this many frames (eval=original: 12,500 steps at L0 epsilon 0.001) "
+                             "and run on to --frames")
+    parser.add_argument("--eval-frames", type=float, default=EVAL_FRAMES, help="steps per evaluation")
+    parser.add_argument("--eval-from", type=float, default=0, help="frame of the first evaluation")
     args = parser.parse_args(argv)
     for seed in (int(s) for s in args.seeds.split(",")):
-        print(json.dumps(run(seed, int(args.frames), args.map, args.sectors, args.overrides, args.preset)), flush=True)
+        print(json.dumps(run(seed, int(args.frames), args.map, args.sectors, args.overrides, args.preset,
+                             int(args.eval_every), int(args.eval_frames), eval_from=int(args.eval_from))), flush=True)
 
 
 if __name__ == "__main__":
