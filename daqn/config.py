@@ -72,6 +72,9 @@ class PlannerConfig:
     # a known option's outcome into a never-seen state: "stay" (worth no move) or "predicted" (the
     # state joins the model, so the planner plans through key configurations not walked yet)
     unseen_states: str = "stay"
+    # the options evaluation runs plan over: "known" (m tries) or "tried" (every option tried, with
+    # its empirical outcomes, as the original implementation evaluates; daqn/planner/value_iteration.py)
+    eval_options: str = "known"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 
@@ -262,10 +265,12 @@ DOMAINS = {
     "agent.eval_epsilon": _UNIT, "agent.intrinsic_beta": _AT_LEAST_0,
 }
 
-# what a resume may change: how long, how often it is evaluated, logged and saved, where it runs,
-# and room for more L0 heads (a run stopped by HeadCapacityError resumes with a larger value)
+# what a resume may change: how long, how often and how it is evaluated (the evaluation's own
+# planning included: evaluations leave the run as it was), logged and saved, where it runs, and
+# room for more L0 heads (a run stopped by HeadCapacityError resumes with a larger value)
 MAY_CHANGE_ON_RESUME = ("total_frames", "resume", "progress", "device", "stop_at_eval_reward",
-                        "agent.network.head_capacity", "eval.", "logger.", "checkpoint.")
+                        "agent.network.head_capacity", "agent.planner.eval_options", "eval.", "logger.",
+                        "checkpoint.")
 
 
 def _flatten(values: Any, prefix: str = "") -> dict[str, Any]:

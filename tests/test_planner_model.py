@@ -324,3 +324,36 @@ def test_planner_counts_each_run_for_its_start_state():
     assert m.pair_tries[m.pair_of(choice.start_index, go)] == 1 and m.entry_count.view().sum() == 1
     with pytest.raises(ConfigError, match="outcomes='nearby' is unknown"):
         RMaxPlanner(2, 0, outcomes="nearby")
+
+
+def test_evaluation_plans_over_tried_options_with_eval_options_tried():
+    # the route start -> goal pays 1 at the end; its option has run twice (m = 10): evaluation
+    # planning over known options has nothing to go on, over tried ones it takes the route
+    from daqn.errors import ConfigError
+    from daqn.planner.planner import RMaxPlanner
+
+    plans = {name: RMaxPlanner(1, 0, m=10, n_explore=0, eval_options=name) for name in ("known", "tried")}
+    for planner in plans.values():
+        planner.observe_state([0], [])
+        go = planner.model.add_option(((0, 0, 1),), [])
+        for _ in range(2):
+            planner.record(planner.choice_for([0], [], go), 1.0, [1], [], terminal=True)
+    assert plans["known"].q_values([0], [], evaluate=True) == {}  # falls back to exploring
+    assert plans["tried"].q_values([0], [], evaluate=True) == {go: pytest.approx(1.0)}
+    assert plans["known"].q_values([0], [], evaluate=False) == plans["tried"].q_values([0], [], evaluate=False)
+    assert plans["tried"].vi.eval_min_tries == 1 and plans["known"].vi.eval_min_tries == 10
+    with pytest.raises(ConfigError, match="eval_options='all' is unknown"):
+        RMaxPlanner(1, 0, eval_options="all")
+    with pytest.raises(ValueError, match="eval_min_tries"):
+        ValueIteration(m=10, eval_min_tries=11)
+
+
+def test_the_presets_planner_strategies_follow_the_env_name():
+    from daqn.presets import preset_config
+
+    def strategies(preset, env):
+        planner = preset_config(preset, env).agent.planner
+        return planner.unseen_states, planner.outcomes, planner.eval_options
+
+    assert strategies("daqn", "toy_mr") == ("predicted", "per_state", "tried")
+    assert strategies("daqn", "four_rooms") == strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known")

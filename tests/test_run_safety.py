@@ -175,6 +175,17 @@ def test_resuming_a_finished_run_trains_no_further(tmp_path, agent):
     assert load(tmp_path / "checkpoint.pt")["frames"] == first["frames"]
 
 
+def test_a_resume_may_change_how_the_run_is_evaluated_but_not_how_it_trains():
+    from omegaconf import OmegaConf
+
+    from daqn.config import resume_differences
+
+    saved = OmegaConf.to_container(config("seed=0"), resolve=True)
+    del saved["agent"]["planner"]["eval_options"]  # a checkpoint from before the key
+    assert resume_differences(saved, config("seed=0", "agent.planner.eval_options=tried", "eval=original")) == []
+    assert resume_differences(saved, config("seed=0", "agent.planner.m=7")) == ["agent.planner.m: 20 -> 7"]
+
+
 def test_user_errors_end_with_one_line_and_no_traceback(run_copy):
     before = snapshot(run_copy)
     proc = subprocess.run(train_cmd(*QUICK, "total_frames=900", "seed=7", "resume=true", f"hydra.run.dir={run_copy}"),

@@ -21,6 +21,10 @@ planner:
   # 0.80M-1.16M frames against 1.22M-2.05M (docs/results.md, "The tail is L1's")
   unseen_states: "${per_env:${env.name}, {toy_mr: predicted}, stay}"
   outcomes: "${per_env:${env.name}, {toy_mr: per_state}, pooled}"
+  # evaluation runs plan over every option tried, as the original implementation evaluates, not
+  # only over those with m tries: with perfect skills the first evaluation >= 0.95 came 11k frames
+  # after the last room instead of 111k (the goal's option needs m runs that end the episode)
+  eval_options: "${per_env:${env.name}, {toy_mr: tried}, known}"
   m_weak: 300           # an option failing its evaluation runs keeps its R-Max value for 300 tries
 network:
   # not a paper constant but a size: Atari expects "hundreds or thousands" of L0 AMDPs

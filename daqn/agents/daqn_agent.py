@@ -194,7 +194,7 @@ def make_planner(spec, planner, head_capacity: int, seed: int, projection=None) 
         joint_attributes=[joint_group(spec, planner.joint_attributes)],
         m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
         outcomes=planner.outcomes, unseen_states=planner.unseen_states,
-        predicates=None if projection is None else projection.predicates,
+        predicates=None if projection is None else projection.predicates, eval_options=planner.eval_options,
     )
 
 

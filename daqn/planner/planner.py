@@ -44,6 +44,7 @@ def heads_needed(num_options: int) -> int:
 EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
 UNSEEN_STATES = ("stay", "predicted")  # what a known option's outcome into a never-seen state is worth
 OUTCOME_MODELS = {"pooled": None, "per_state": 5.0}  # name -> the pooled prior's weight in runs (ValueIteration)
+EVAL_OPTIONS = ("known", "tried")  # which options evaluation planning uses (ValueIteration's eval_min_tries)
 PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
 
 
@@ -106,6 +107,9 @@ class RMaxPlanner:
         outcomes: ``"pooled"`` (the paper: an option's outcome distribution is one for every
             state it applies to) or ``"per_state"`` (shrunk towards the runs from each state,
             ``ValueIteration``'s ``outcome_prior``).
+        eval_options: the options evaluation runs plan over: ``"known"`` (m tries) or
+            ``"tried"`` (every option tried, with its empirical outcomes: the original
+            implementation's evaluation; ``ValueIteration``'s ``eval_min_tries``).
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
@@ -113,7 +117,8 @@ class RMaxPlanner:
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
                  m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
-                 outcomes: str = "pooled", unseen_states: str = "stay", predicates=None):
+                 outcomes: str = "pooled", unseen_states: str = "stay", predicates=None,
+                 eval_options: str = "known"):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -128,7 +133,7 @@ class RMaxPlanner:
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
                            weak_success=weak_success, explore_scope=explore_scope, outcomes=outcomes,
-                           unseen_states=unseen_states)
+                           unseen_states=unseen_states, eval_options=eval_options)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
@@ -143,6 +148,9 @@ class RMaxPlanner:
         if unseen_states not in UNSEEN_STATES:
             raise ConfigError(f"RMaxPlanner: unseen_states={unseen_states!r} is unknown; choose one of "
                              f"{', '.join(UNSEEN_STATES)}")
+        if eval_options not in EVAL_OPTIONS:
+            raise ConfigError(f"RMaxPlanner: eval_options={eval_options!r} is unknown; choose one of "
+                             f"{', '.join(EVAL_OPTIONS)}")
         self.predicates = predicates if unseen_states == "predicted" else None
         self._predicted_key = None
         self.predicted_states = 0  # states added by prediction (unseen_states=predicted)
@@ -154,7 +162,8 @@ class RMaxPlanner:
             location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=location, outcome_prior=OUTCOME_MODELS[outcomes])
+                                 explore_location=location, outcome_prior=OUTCOME_MODELS[outcomes],
+                                 eval_min_tries=1 if eval_options == "tried" else None)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
@@ -260,7 +269,7 @@ class RMaxPlanner:
         out = {}
         for p in self.model.state_pairs[s]:
             o = self.model.pair_option[p]
-            if optimistic or self.model.tries[o] >= self.vi.m:
+            if optimistic or self.model.tries[o] >= self.vi.eval_min_tries:
                 out[o] = float(Q[p])
         if optimistic and self.vi.explore_active(self.model)[s]:
             out[EXPLORE] = self.vi.vmax

@@ -52,12 +52,17 @@ class ValueIteration:
             works in most key configurations can fail in every run from one (its door is locked
             there, a learned head fails from that start), and pooled, its 10% success kept the
             planner walking a two-room loop to retry it until the episode's step limit.
+        eval_min_tries: tries after which evaluation planning uses an option (``None`` = m: only
+            known options). 1 plans the evaluation over every option tried, with its empirical
+            outcomes, as the original implementation's evaluation value iteration does: an
+            option on the way to a reward found late is used at once instead of after its m
+            tries, which take as many walks along the whole route.
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
                  weak_success: float = 0.5, explore_location: tuple | None = None,
-                 outcome_prior: float | None = None):
+                 outcome_prior: float | None = None, eval_min_tries: int | None = None):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -70,6 +75,9 @@ class ValueIteration:
             raise ValueError(f"ValueIteration: need m_weak >= m and weak_success in [0, 1] "
                              f"(got m_weak={m_weak}, m={m}, weak_success={weak_success})")
         self.m_weak, self.weak_success = m_weak, float(weak_success)
+        self.eval_min_tries = m if eval_min_tries is None else int(eval_min_tries)
+        if not 1 <= self.eval_min_tries <= m:
+            raise ValueError(f"ValueIteration: eval_min_tries must be in [1, m={m}], got {eval_min_tries}")
         if outcome_prior is not None and not outcome_prior > 0:
             raise ValueError(f"ValueIteration: outcome_prior must be > 0 or None, got {outcome_prior}")
         self.outcome_prior = None if outcome_prior is None else float(outcome_prior)
@@ -129,9 +137,11 @@ class ValueIteration:
 
     def known_options(self, model: FactoredModel, tries: np.ndarray, optimistic: bool = True) -> np.ndarray:
         """bool [O]: the option's statistics are used (else it is worth R-Max, or excluded when
-        not ``optimistic``). Evaluation planning uses every option with m tries."""
+        not ``optimistic``). Evaluation planning uses every option with ``eval_min_tries`` tries."""
+        if not optimistic:
+            return tries >= self.eval_min_tries
         known = tries >= self.m
-        if optimistic and self.m_weak > self.m:
+        if self.m_weak > self.m:
             strong = model.eval_success_rates() >= self.weak_success  # NaN (no evaluation): weak
             known &= strong | (tries >= self.m_weak)
         return known
