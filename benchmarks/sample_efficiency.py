@@ -71,10 +71,11 @@ RECIPE_COMPONENTS = {
     "relabel": "agent.relabel_fraction=0.0",
     "sibling_heads": "agent.network.head_init=fresh",
     "weak_retries": "agent.planner.m_weak=null",
-    # added to the recipe on 2026-12-18 (the repeat guard) and 2026-12-22 (the planner's two)
+    # added to the recipe on 2026-12-18 (the repeat guard) and 2026-12-22 (the planner's three)
     "repeat_guard": "agent.acting=epsilon_greedy",
     "predicted_states": "agent.planner.unseen_states=stay",
     "per_state_outcomes": "agent.planner.outcomes=pooled",
+    "eval_over_tried": "agent.planner.eval_options=known",  # evaluation only: training is the same
 }
 
 
