@@ -59,9 +59,11 @@ def evaluate(planner, env, oracle, rng, frames: int, max_steps: int) -> float:
         choice = planner.choose(state, preds, evaluate=True)
         run_return, steps = 0.0, 0
         while True:
-            action = int(rng.integers(4)) if choice.option == EXPLORE else oracle.action_for(0, choice.start, choice.goal)
+            explore = choice.option == EXPLORE
+            action = int(rng.integers(4)) if explore else oracle.action_for(0, choice.start, choice.goal)
             _, reward, terminated, truncated, info = gym_env.step(action)
-            t, steps, episode_steps, ret, run_return = t + 1, steps + 1, episode_steps + 1, ret + reward, run_return + reward
+            t, steps, episode_steps = t + 1, steps + 1, episode_steps + 1
+            ret, run_return = ret + reward, run_return + reward
             state, preds = project(projection, info)
             ended = terminated or truncated or episode_steps >= max_steps
             if ended or t >= frames or steps >= STEP_CAP or (state != choice.start).any():
@@ -104,11 +106,8 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     num_rooms = len(gym_env.grid_map.rooms)
     rng = np.random.default_rng(seed)
 
-    def abstract_of(info):
-        return project(projection, info)
-
     _, info = gym_env.reset(seed=seed)
-    state, preds = abstract_of(info)
+    state, preds = project(projection, info)
     planner.observe_state(state, preds)
     rooms, first, t, episodes, episode_steps, episode_start = {int(state[0])}, {1: 0}, 0, 0, 0, True
     t0 = time.perf_counter()
@@ -127,7 +126,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
             action = int(rng.integers(4)) if choice.option == EXPLORE else oracle.action_for(0, choice.start, choice.goal)
             _, reward, terminated, truncated, info = gym_env.step(action)
             t, steps, episode_steps, ret = t + 1, steps + 1, episode_steps + 1, ret + reward
-            state, preds = abstract_of(info)
+            state, preds = project(projection, info)
             if int(state[0]) not in rooms:
                 rooms.add(int(state[0]))
                 first[len(rooms)] = t
@@ -137,7 +136,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
         planner.record(choice, ret, state, preds, bool(terminated))
         if ended:
             _, info = gym_env.reset()
-            state, preds = abstract_of(info)
+            state, preds = project(projection, info)
             planner.observe_state(state, preds)
             episodes, episode_steps, episode_start = episodes + 1, 0, True
     if eval_every:
