@@ -188,10 +188,11 @@ def test_resume_continues_the_frame_count_without_duplicate_rows(finished_run):
 
 def test_running_out_of_heads_stops_cleanly_and_resumes_with_more(tmp_path):
     small = [o for o in SMALL if not o.startswith("total_frames")]
-    proc = daqn_train(*small, "total_frames=4000", "agent.network.head_capacity=4",
+    # two heads: the explore head and the first option's; the second option found stops the run
+    proc = daqn_train(*small, "total_frames=4000", "agent.network.head_capacity=2",
                       f"hydra.run.dir={tmp_path}", check=False)
     assert proc.returncode != 0
-    assert "agent.network.head_capacity=8" in proc.stderr and "resume=true" in proc.stderr
+    assert "agent.network.head_capacity=4" in proc.stderr and "resume=true" in proc.stderr
     assert str(tmp_path / "checkpoint.pt") in proc.stderr and "Traceback" not in proc.stderr
     stopped_at = int(read_metrics(tmp_path)[-1]["frames"])
     proc = daqn_train(*small, f"total_frames={stopped_at + 1000}", "agent.network.head_capacity=32",
