@@ -57,18 +57,10 @@ def evaluate(planner, env, oracle, rng, frames: int, max_steps: int) -> float:
     returns, ret, t, episode_steps = [], 0.0, 0, 0
     while t < frames:
         choice = planner.choose(state, preds, evaluate=True)
-        run_return, steps = 0.0, 0
-        while True:
-            explore = choice.option == EXPLORE
-            action = int(rng.integers(4)) if explore else oracle.action_for(0, choice.start, choice.goal)
-            _, reward, terminated, truncated, info = gym_env.step(action)
-            t, steps, episode_steps = t + 1, steps + 1, episode_steps + 1
-            ret, run_return = ret + reward, run_return + reward
-            state, preds = project(projection, info)
-            ended = terminated or truncated or episode_steps >= max_steps
-            if ended or t >= frames or steps >= STEP_CAP or (state != choice.start).any():
-                break
-        planner.record(choice, run_return, state, preds, bool(terminated))
+        steps, run_return, state, preds, terminated, ended = play_option(
+            gym_env, projection, oracle, rng, choice, episode_steps, max_steps, step_limit=frames - t)
+        t, episode_steps, ret = t + steps, episode_steps + steps, ret + run_return
+        planner.record(choice, run_return, state, preds, terminated)
         if ended:
             returns.append(ret)
             ret, episode_steps = 0.0, 0
@@ -77,6 +69,25 @@ def evaluate(planner, env, oracle, rng, frames: int, max_steps: int) -> float:
             planner.observe_state(state, preds)
     planner.load_state_dict(before)
     return sum(returns) / len(returns) if returns else ret
+
+
+def play_option(gym_env, projection, oracle, rng, choice, episode_steps: int, max_steps: int,
+                step_limit: float = float("inf"), on_state=None):
+    """One option run as daqn-train ends it: the abstract state changes, the episode ends (or
+    reaches ``max_steps``), ``STEP_CAP`` steps or ``step_limit`` steps. Explore runs act
+    uniformly at random, options play the oracle's plan; ``on_state(state, steps)`` sees every
+    state reached. Returns ``(steps, return, state, predicates, terminated, episode ended)``."""
+    ret, steps = 0.0, 0
+    while True:
+        action = int(rng.integers(4)) if choice.option == EXPLORE else oracle.action_for(0, choice.start, choice.goal)
+        _, reward, terminated, truncated, info = gym_env.step(action)
+        steps, ret = steps + 1, ret + reward
+        state, preds = project(projection, info)
+        if on_state is not None:
+            on_state(state, steps)
+        ended = terminated or truncated or episode_steps + steps >= max_steps
+        if ended or steps >= min(STEP_CAP, step_limit) or (state != choice.start).any():
+            return steps, ret, state, preds, bool(terminated), ended
 
 
 def project(projection, info) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +123,11 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     rooms, first, t, episodes, episode_steps, episode_start = {int(state[0])}, {1: 0}, 0, 0, 0, True
     t0 = time.perf_counter()
 
+    def new_room(state, steps: int) -> None:
+        if int(state[0]) not in rooms:
+            rooms.add(int(state[0]))
+            first[len(rooms)] = t + steps
+
     def evaluate_due() -> None:
         nonlocal next_eval
         while eval_every and t >= next_eval:
@@ -121,19 +137,11 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     while t < frames and (eval_every or len(rooms) != num_rooms):
         evaluate_due()
         choice = planner.choose(state, preds, episode_start=episode_start)
-        episode_start, ret, steps = False, 0.0, 0
-        while True:
-            action = int(rng.integers(4)) if choice.option == EXPLORE else oracle.action_for(0, choice.start, choice.goal)
-            _, reward, terminated, truncated, info = gym_env.step(action)
-            t, steps, episode_steps, ret = t + 1, steps + 1, episode_steps + 1, ret + reward
-            state, preds = project(projection, info)
-            if int(state[0]) not in rooms:
-                rooms.add(int(state[0]))
-                first[len(rooms)] = t
-            ended = terminated or truncated or episode_steps >= MAX_STEPS
-            if ended or steps >= STEP_CAP or (state != choice.start).any():
-                break
-        planner.record(choice, ret, state, preds, bool(terminated))
+        episode_start = False
+        steps, ret, state, preds, terminated, ended = play_option(
+            gym_env, projection, oracle, rng, choice, episode_steps, MAX_STEPS, on_state=new_room)
+        t, episode_steps = t + steps, episode_steps + steps
+        planner.record(choice, ret, state, preds, terminated)
         if ended:
             _, info = gym_env.reset()
             state, preds = project(projection, info)
