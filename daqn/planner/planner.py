@@ -267,9 +267,10 @@ class RMaxPlanner:
         optimistic = not evaluate
         _, Q = self._planned(optimistic)
         out = {}
+        usable = None if optimistic else self.vi.known_options(self.model, self.model.tries.view(), optimistic=False)
         for p in self.model.state_pairs[s]:
             o = self.model.pair_option[p]
-            if optimistic or self.model.tries[o] >= self.vi.eval_min_tries:
+            if optimistic or usable[o]:
                 out[o] = float(Q[p])
         if optimistic and self.vi.explore_active(self.model)[s]:
             out[EXPLORE] = self.vi.vmax
