@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from daqn.planner import RMaxPlanner
+from daqn.planner import PlannerStrategies, RMaxPlanner
 
 
 def build_planner(size: int, seed: int = 0, m: int = 5, explore_scope: str = "state") -> RMaxPlanner:
@@ -27,7 +27,8 @@ def build_planner(size: int, seed: int = 0, m: int = 5, explore_scope: str = "st
     rooms = max(2, size // 2)
     local = explore_scope == "local"
     planner = RMaxPlanner(2, 1, m=m, n_explore=int(local), head_capacity=10**9, seed=seed,
-                          joint_attributes=[[0]] if local else (), explore_scope=explore_scope)
+                          joint_attributes=[[0]] if local else (),
+                          strategies=PlannerStrategies.named(explore_scope=explore_scope))
     model = planner.model
     for r in range(rooms):
         for k in (0, 1):

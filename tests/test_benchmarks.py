@@ -184,8 +184,8 @@ def test_optimizer_step_benchmark_reports_every_setting_against_the_old_one():
 def test_replan_section_times_both_explore_scopes():
     from benchmarks.replan import build_planner
 
-    assert build_planner(100, explore_scope="local").shared_explore
-    assert not build_planner(100).shared_explore
+    assert build_planner(100, explore_scope="local").strategies.budgets.shared
+    assert not build_planner(100).strategies.budgets.shared
     out = suite.run_suite(sections=["replan"], sizes={"replan": {"updates": 5}})
     assert out["errors"] == {}
     assert set(out["replan_ms"]) == {"100", "1000", "5000"} and set(out["replan_ms_local"]) == {"100", "1000"}

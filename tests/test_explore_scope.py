@@ -7,6 +7,7 @@ import pytest
 
 from daqn.planner import EXPLORE, RMaxPlanner
 from daqn.planner.explore_scope import explore_groups
+from daqn.planner.strategies import PlannerStrategies
 
 sys.path.insert(0, os.path.dirname(__file__))
 from chain_mdp import predicates, start_state  # noqa: E402
@@ -68,7 +69,7 @@ def test_groups_follow_predicates():
 
 def run_chain(scope, seed, option_runs=800):
     planner = RMaxPlanner(4, 2, m=3, n_explore=12, gamma=0.95, seed=seed, joint_attributes=[[0]],
-                          explore_scope=scope)
+                          strategies=PlannerStrategies.named(explore_scope=scope))
     reached, _ = run_episodes(planner, option_runs, np.random.default_rng(seed))
     return reached, int(planner.model.explore_count.view().sum()), planner
 
@@ -80,25 +81,25 @@ def test_chain_solved_with_fewer_explore_runs(seed):
     assert reached_s and reached_l
     assert explore_l < explore_s
     # states behind the opened door reuse the budgets their rooms spent before it opened
-    groups = planner.vi.explore_groups(planner.model)
+    groups = planner.strategies.budgets.groups(planner.model)
     assert len(np.unique(groups)) < planner.model.num_states
     s = start_state()
     assert planner.choose(s, predicates(s), evaluate=True).option != EXPLORE
 
 
 def test_bad_scope_is_rejected_and_no_location_makes_every_state_its_own():
-    with pytest.raises(ValueError, match="explore_scope"):
-        RMaxPlanner(4, 2, explore_scope="room")
+    with pytest.raises(ValueError, match="explore_scope='room' is unknown"):
+        PlannerStrategies.named(explore_scope="room")
     # an abstraction without a location group (a user's quadrants): no objects to leave out
-    planner = RMaxPlanner(2, 1, explore_scope="local")
-    assert planner.shared_explore and planner.vi.explore_location == (0, 1)
+    planner = RMaxPlanner(2, 1, strategies=PlannerStrategies.named(explore_scope="local"))
+    assert planner.strategies.budgets.shared and planner.vi.budgets.location == (0, 1)
     attrs = np.array([[0, 0], [0, 1], [1, 1]])
     assert len(set(explore_groups(attrs, np.zeros((3, 1), bool), [(0, 1), (1, 2)], (0, 1)).tolist())) == 3
 
 
 def test_scope_survives_a_checkpoint():
     _, _, planner = run_chain("local", 0, option_runs=300)
-    clone = RMaxPlanner(**planner.state_dict()["config"])
+    clone = RMaxPlanner.from_config(planner.state_dict()["config"])
     clone.load_state_dict(planner.state_dict())
     assert clone.config["explore_scope"] == "local"
     np.testing.assert_array_equal(clone.vi.explore_active(clone.model), planner.vi.explore_active(planner.model))
@@ -109,7 +110,7 @@ def rooms_planner(scope, explored, known, gamma=0.9, seen=()):
     ``seen`` rooms observed first, one explore run along each ``explored`` move (discovering it),
     then m runs of each ``known`` move."""
     planner = RMaxPlanner(2, 0, m=2, n_explore=1, gamma=gamma, seed=0, joint_attributes=[[0]],
-                          explore_scope=scope)
+                          strategies=PlannerStrategies.named(explore_scope=scope))
     for state in seen:
         planner.observe_state(state, ())
     for start, end in explored:
@@ -161,7 +162,7 @@ def test_budgets_grow_once_nothing_is_left_anywhere(scope, rounds):
     assert planner.explore_rounds == rounds
     assert planner.vi.explore_active(planner.model).all() == (scope == "local")
     assert planner.choose(A, ()).option == (EXPLORE if scope == "local" else 0)
-    clone = RMaxPlanner(**planner.state_dict()["config"])
+    clone = RMaxPlanner.from_config(planner.state_dict()["config"])
     clone.load_state_dict(planner.state_dict())
     assert clone.explore_rounds == rounds and clone.vi.n_explore == rounds
 
@@ -206,7 +207,7 @@ def test_a_way_that_always_ends_the_episode_is_no_way_out():
     assert planner.vi.optimism_sources(planner.model)[planner.model.state_index[D]]
     assert not planner.vi.reaches_optimism(planner.model, s_a)
     assert planner.choose(A, ()).option == EXPLORE and planner.stranded_runs == 1
-    clone = RMaxPlanner(**planner.state_dict()["config"])
+    clone = RMaxPlanner.from_config(planner.state_dict()["config"])
     clone.load_state_dict(planner.state_dict())
     np.testing.assert_array_equal(clone.model.alive.view(), planner.model.alive.view())
 
@@ -231,7 +232,8 @@ def test_budgets_grow_when_an_episode_starts_out_of_reach_of_everything_left(epi
 def test_no_budgets_grow_before_a_state_is_reached_alive():
     """Only episode ends seen so far (a model filled by hand, or from terminal runs): nothing to
     draw a budget on, so replanning neither loops nor renews."""
-    planner = RMaxPlanner(2, 0, m=2, n_explore=1, joint_attributes=[[0]], explore_scope="local")
+    planner = RMaxPlanner(2, 0, m=2, n_explore=1, joint_attributes=[[0]],
+                          strategies=PlannerStrategies.named(explore_scope="local"))
     planner.model.add_state(A, ())
     planner.replan()
     assert planner.explore_rounds == 1
@@ -241,7 +243,7 @@ def test_grown_budgets_do_not_follow_a_resume_with_per_state_budgets():
     planner = rooms_planner("local", explored=[(A, B), (B, A)], known=[(A, B), (B, A)])
     assert planner.explore_rounds == 2
     config = {**planner.state_dict()["config"], "explore_scope": "state"}
-    clone = RMaxPlanner(**config)
+    clone = RMaxPlanner.from_config(config)
     clone.load_state_dict(planner.state_dict())
     assert clone.explore_rounds == 1 and clone.vi.n_explore == 1
 
@@ -253,9 +255,9 @@ def test_hydra_config_selects_the_scope(env_name, l0):
 
     _, env, eval_env, agent = build_agent(f"env={env_name}", f"agent.l0={l0}", "agent.planner.explore_scope=local")
     planner = agent.planner
-    assert planner.config["explore_scope"] == "local" and planner.shared_explore
+    assert planner.config["explore_scope"] == "local" and planner.strategies.budgets.shared
     room, sector = agent.spec.index("room"), agent.spec.index("sector")
-    assert planner.vi.explore_location == tuple(sorted((room, sector)))
+    assert planner.vi.budgets.location == tuple(sorted((room, sector)))
     for e in (env, eval_env):
         e.close()
 
@@ -273,7 +275,8 @@ def test_predicted_states_join_the_model_through_known_options_only():
     # attributes (room, flag): "room 0 -> 1" is learnt with flag 0 and "room 0 -> 2" always ended the
     # episode; then (0, 1) is reached. Predicted: (1, 1) joins the model, (2, 1) does not
     def planner(unseen):
-        p = RMaxPlanner(2, 1, m=2, n_explore=5, unseen_states=unseen, predicates=lambda a: np.array([False]))
+        p = RMaxPlanner(2, 1, m=2, n_explore=5, strategies=PlannerStrategies.named(
+            unseen_states=unseen, predicates=lambda a: np.array([False])))
         go, fall = p.model.add_option(((0, 0, 1),), [False]), p.model.add_option(((0, 0, 2),), [False])
         p.observe_state([0, 0], [False])
         for _ in range(2):
@@ -289,4 +292,4 @@ def test_predicted_states_join_the_model_through_known_options_only():
     assert (2, 1) not in m.state_index  # its only outcome ended the episode
     assert predicted.stats()["predicted_states"] == 1
     with pytest.raises(Exception, match="unseen_states='guess' is unknown"):
-        RMaxPlanner(2, 1, unseen_states="guess")
+        PlannerStrategies.named(unseen_states="guess")

@@ -4,6 +4,7 @@ import pytest
 
 from daqn.planner import FactoredModel, ValueIteration, apply_diff, diff_applies, diff_between
 from daqn.planner.model import UNDISCOVERED
+from daqn.planner.strategies import PerStateOutcomes, PlannerStrategies, PooledOutcomes, TriedOptions
 
 
 def test_diff_apply_roundtrip_and_errors():
@@ -286,7 +287,8 @@ def locked_door_model():
 def test_per_state_outcomes_see_an_option_fail_where_it_always_failed():
     m, go, open_, shut = locked_door_model()
     kw = dict(gamma=0.9, rmax=1.0, m=10, n_explore=5, tol=1e-10, max_iters=5000)
-    pooled, local = ValueIteration(**kw), ValueIteration(**kw, outcome_prior=5.0)
+    pooled = ValueIteration(**kw)
+    local = ValueIteration(**kw, strategies=PlannerStrategies(outcomes=PerStateOutcomes(prior_weight=5.0)))
     Vp, Vl = pooled.solve(m, None, True)[0], local.solve(m, None, True)[0]
     assert Vp[shut] == pytest.approx(Vp[open_], rel=1e-9)  # pooled: the door makes no difference
     assert Vl[open_] > 0.95 * Vp[open_]  # open: 20 of 20 here
@@ -304,18 +306,20 @@ def test_per_state_outcome_counts_survive_a_checkpoint():
     m, go, open_, shut = locked_door_model()
     m2 = FactoredModel.from_state_dict(m.state_dict())
     assert m2.pair_tries.tolist() == m.pair_tries.tolist() and m2.entry_count.tolist() == m.entry_count.tolist()
-    vi = ValueIteration(gamma=0.9, m=10, n_explore=5, tol=1e-10, max_iters=5000, outcome_prior=5.0)
+    vi = ValueIteration(gamma=0.9, m=10, n_explore=5, tol=1e-10, max_iters=5000,
+                        strategies=PlannerStrategies.named(outcomes="per_state"))
     np.testing.assert_allclose(vi.solve(m2, None)[0], vi.solve(m, None)[0])
-    with pytest.raises(ValueError, match="outcome_prior"):
-        ValueIteration(outcome_prior=0)
+    with pytest.raises(ValueError, match="prior_weight > 0"):
+        PerStateOutcomes(prior_weight=0)
 
 
 def test_planner_counts_each_run_for_its_start_state():
     from daqn.errors import ConfigError
     from daqn.planner.planner import RMaxPlanner
 
-    planner = RMaxPlanner(2, 0, m=1, n_explore=0, outcomes="per_state")
-    assert planner.vi.outcome_prior == 5.0 and RMaxPlanner(2, 0).vi.outcome_prior is None  # default: the paper
+    planner = RMaxPlanner(2, 0, m=1, n_explore=0, strategies=PlannerStrategies.named(outcomes="per_state"))
+    assert planner.vi.outcomes.prior_weight == 5.0 and planner.config["outcomes"] == "per_state"
+    assert type(RMaxPlanner(2, 0).vi.outcomes) is PooledOutcomes  # default: the paper
     planner.observe_state([0, 1], [])
     go = planner.model.add_option(((0, 0, 1),), [])
     choice = planner.choice_for([0, 1], [], go)
@@ -323,7 +327,7 @@ def test_planner_counts_each_run_for_its_start_state():
     m = planner.model
     assert m.pair_tries[m.pair_of(choice.start_index, go)] == 1 and m.entry_count.view().sum() == 1
     with pytest.raises(ConfigError, match="outcomes='nearby' is unknown"):
-        RMaxPlanner(2, 0, outcomes="nearby")
+        PlannerStrategies.named(outcomes="nearby")
 
 
 def test_evaluation_plans_over_tried_options_with_eval_options_tried():
@@ -332,7 +336,8 @@ def test_evaluation_plans_over_tried_options_with_eval_options_tried():
     from daqn.errors import ConfigError
     from daqn.planner.planner import RMaxPlanner
 
-    plans = {name: RMaxPlanner(1, 0, m=10, n_explore=0, eval_options=name) for name in ("known", "tried")}
+    plans = {name: RMaxPlanner(1, 0, m=10, n_explore=0, strategies=PlannerStrategies.named(eval_options=name))
+             for name in ("known", "tried")}
     for planner in plans.values():
         planner.observe_state([0], [])
         go = planner.model.add_option(((0, 0, 1),), [])
@@ -343,9 +348,10 @@ def test_evaluation_plans_over_tried_options_with_eval_options_tried():
     assert plans["known"].q_values([0], [], evaluate=False) == plans["tried"].q_values([0], [], evaluate=False)
     assert plans["tried"].vi.eval_min_tries == 1 and plans["known"].vi.eval_min_tries == 10
     with pytest.raises(ConfigError, match="eval_options='all' is unknown"):
-        RMaxPlanner(1, 0, eval_options="all")
-    with pytest.raises(ValueError, match="eval_min_tries"):
-        ValueIteration(m=10, eval_min_tries=11)
+        PlannerStrategies.named(eval_options="all")
+    # a checkpoint's planner comes back with the strategies its config names
+    clone = RMaxPlanner.from_config(plans["tried"].state_dict()["config"])
+    assert type(clone.strategies.evaluation) is TriedOptions and clone.vi.eval_min_tries == 1
 
 
 def test_the_presets_planner_strategies_follow_the_env_name():
@@ -357,3 +363,19 @@ def test_the_presets_planner_strategies_follow_the_env_name():
 
     assert strategies("daqn", "toy_mr") == ("predicted", "per_state", "tried")
     assert strategies("daqn", "four_rooms") == strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known")
+
+
+@pytest.mark.parametrize("key", ["explore_scope", "outcomes", "unseen_states", "eval_options"])
+def test_every_strategy_name_comes_back_from_a_checkpoint(key):
+    from daqn.planner.planner import RMaxPlanner
+    from daqn.planner.strategies import STRATEGIES
+
+    for name, cls in STRATEGIES[key].items():
+        strategies = PlannerStrategies.named(**{key: name}, predicates=lambda a: np.zeros(1, bool))
+        planner = RMaxPlanner(2, 1, joint_attributes=[[0]], strategies=strategies)
+        clone = RMaxPlanner.from_config(planner.state_dict()["config"])
+        assert planner.config[key] == name and clone.strategies.names() == planner.strategies.names()
+        # two planners of one strategy set share no cache (the predicted states' search key)
+        other = RMaxPlanner(2, 1, joint_attributes=[[0]], strategies=strategies)
+        assert other.strategies.unseen is not planner.strategies.unseen
+        assert other.strategies.budgets is not planner.strategies.budgets or not planner.strategies.budgets.shared

@@ -18,6 +18,7 @@ from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
 from daqn.planner.module import OptionRecorder, PlannerPolicy, Sequence
 from daqn.planner.planner import RMaxPlanner
+from daqn.planner.strategies import PlannerStrategies
 
 __all__ = ["DAQNAgent", "make_planner", "joint_group", "L0_KINDS"]
 
@@ -192,9 +193,10 @@ def make_planner(spec, planner, head_capacity: int, seed: int, projection=None) 
         eval_fraction=planner.eval_fraction, success_window=planner.success_window,
         min_epsilon=planner.min_epsilon, head_capacity=head_capacity, seed=seed,
         joint_attributes=[joint_group(spec, planner.joint_attributes)],
-        m_weak=planner.m_weak, weak_success=planner.weak_success, explore_scope=planner.explore_scope,
-        outcomes=planner.outcomes, unseen_states=planner.unseen_states,
-        predicates=None if projection is None else projection.predicates, eval_options=planner.eval_options,
+        m_weak=planner.m_weak, weak_success=planner.weak_success,
+        strategies=PlannerStrategies.named(planner.explore_scope, planner.outcomes, planner.unseen_states,
+                                           planner.eval_options,
+                                           predicates=None if projection is None else projection.predicates),
     )
 
 

@@ -6,6 +6,7 @@ imported lazily so that the planner itself needs only numpy.
 """
 from daqn.planner.model import FactoredModel, apply_diff, diff_applies, diff_between
 from daqn.planner.planner import EXPLORE, OptionChoice, RMaxPlanner
+from daqn.planner.strategies import PlannerStrategies
 from daqn.planner.value_iteration import ValueIteration
 
 _LAZY = {
@@ -18,7 +19,7 @@ _LAZY = {
     "draw_graph": "daqn.planner.graph",
 }
 
-__all__ = ["EXPLORE", "FactoredModel", "OptionChoice", "RMaxPlanner", "ValueIteration",
+__all__ = ["EXPLORE", "FactoredModel", "OptionChoice", "PlannerStrategies", "RMaxPlanner", "ValueIteration",
            "apply_diff", "diff_applies", "diff_between", *_LAZY]
 
 

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqn.errors import ConfigError
-from daqn.planner.model import UNDISCOVERED, FactoredModel, apply_diff, diff_between
+from daqn.planner.model import FactoredModel, apply_diff, diff_between
+from daqn.planner.strategies import STRATEGIES, PlannerStrategies
 from daqn.planner.value_iteration import ValueIteration
 
 EXPLORE = -1  # option id of a state's explore option
@@ -41,10 +41,6 @@ def heads_needed(num_options: int) -> int:
     return num_options + 1
 
 
-EXPLORE_SCOPES = ("state", "local")  # who shares an explore budget (see daqn.planner.explore_scope)
-UNSEEN_STATES = ("stay", "predicted")  # what a known option's outcome into a never-seen state is worth
-OUTCOME_MODELS = {"pooled": None, "per_state": 5.0}  # name -> the pooled prior's weight in runs (ValueIteration)
-EVAL_OPTIONS = ("known", "tried")  # which options evaluation planning uses (ValueIteration's eval_min_tries)
 PAIR_MIN_EVAL_RUNS = 3  # evaluation runs a (start state, option) pair needs for its rate in the report
 
 
@@ -88,37 +84,18 @@ class RMaxPlanner:
         m_weak: tries an option with a recent evaluation success rate below ``weak_success``
             keeps its R-Max value (``None`` = m, the paper; see :class:`ValueIteration`).
         weak_success: the success rate below which an option is weak.
-        explore_scope: ``"state"`` (the paper: every state has its own N_explore runs) or
-            ``"local"`` (states an explore run cannot tell apart share them; needs a joint
-            location group, :mod:`daqn.planner.explore_scope`). With shared budgets a state
-            can be *stranded*: no explore run, unknown option or reward is reachable from it
-            in this episode (the options still to try start where only a new episode goes,
-            e.g. "open the start room's door" after its key is used), and greedy option runs
-            would walk known, safe moves until the episode's step limit. There it explores
-            instead (a random run that ends the episode sooner or finds something new). And
-            once nothing is left to try anywhere, every budget grows by N_explore.
-        unseen_states: ``"stay"``: a known option's outcome into a state never seen counts as no
-            move. ``"predicted"``: such states join the model as soon as a known option's outcome
-            that does not always end the episode leads to them from a state reached (or itself
-            predicted), so the planner plans through key configurations it has not walked yet
-            and explores where they differ; needs ``predicates``.
-        predicates: the abstraction's predicates of an abstract state (``Projection.predicates``),
-            for predicted states.
-        outcomes: ``"pooled"`` (the paper: an option's outcome distribution is one for every
-            state it applies to) or ``"per_state"`` (shrunk towards the runs from each state,
-            ``ValueIteration``'s ``outcome_prior``).
-        eval_options: the options evaluation runs plan over: ``"known"`` (m tries) or
-            ``"tried"`` (every option tried, with its empirical outcomes: the original
-            implementation's evaluation; ``ValueIteration``'s ``eval_min_tries``).
+        strategies: the planner's research variants (:class:`~daqn.planner.strategies.PlannerStrategies`:
+            who shares an explore budget, the outcome model, what a never-seen state is worth,
+            the options evaluation runs plan over); ``None``: the paper's. A preset picks them by
+            name (``PlannerStrategies.named``); the checkpoint's config keeps the names.
     """
 
     def __init__(self, num_attributes: int, num_predicates: int, m: int = 100, n_explore: int = 100,
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
-                 m_weak: int | None = None, weak_success: float = 0.5, explore_scope: str = "state",
-                 outcomes: str = "pooled", unseen_states: str = "stay", predicates=None,
-                 eval_options: str = "known"):
+                 m_weak: int | None = None, weak_success: float = 0.5,
+                 strategies: PlannerStrategies | None = None):
         if not 0.0 <= eval_fraction <= 1.0:
             raise ValueError(f"RMaxPlanner: eval_fraction must be in [0, 1], got {eval_fraction}")
         if not 0.0 <= min_epsilon <= 1.0:
@@ -132,45 +109,26 @@ class RMaxPlanner:
                            vi_max_iters=vi_max_iters, eval_fraction=eval_fraction,
                            success_window=success_window, min_epsilon=min_epsilon,
                            head_capacity=head_capacity, seed=seed, m_weak=m_weak,
-                           weak_success=weak_success, explore_scope=explore_scope, outcomes=outcomes,
-                           unseen_states=unseen_states, eval_options=eval_options)
+                           weak_success=weak_success)
         self.joint = tuple(tuple(sorted(int(i) for i in g)) for g in joint_attributes)
         self.config["joint_attributes"] = [list(g) for g in self.joint]
         for group in self.joint:
             if any(not 0 <= i < num_attributes for i in group):
                 raise ValueError(f"RMaxPlanner: joint attribute group {group} outside 0..{num_attributes - 1}")
-        if explore_scope not in EXPLORE_SCOPES:
-            raise ConfigError(f"RMaxPlanner: explore_scope={explore_scope!r} is unknown; choose one of "
-                             f"{', '.join(EXPLORE_SCOPES)}")
-        if outcomes not in OUTCOME_MODELS:
-            raise ConfigError(f"RMaxPlanner: outcomes={outcomes!r} is unknown; choose one of "
-                             f"{', '.join(OUTCOME_MODELS)}")
-        if unseen_states not in UNSEEN_STATES:
-            raise ConfigError(f"RMaxPlanner: unseen_states={unseen_states!r} is unknown; choose one of "
-                             f"{', '.join(UNSEEN_STATES)}")
-        if eval_options not in EVAL_OPTIONS:
-            raise ConfigError(f"RMaxPlanner: eval_options={eval_options!r} is unknown; choose one of "
-                             f"{', '.join(EVAL_OPTIONS)}")
-        self.predicates = predicates if unseen_states == "predicted" else None
-        self._predicted_key = None
+        strategies = PlannerStrategies() if strategies is None else strategies
+        self.config.update(strategies.names())
+        self.strategies = strategies.bind(num_attributes, self.joint)
         self.predicted_states = 0  # states added by prediction (unseen_states=predicted)
-        location = None
-        self.shared_explore = explore_scope != "state"
-        if self.shared_explore:
-            # the location is the joint group (room, sector); an abstraction without one (a user's
-            # quadrants) has no objects to leave out: every state is its own location
-            location = self.joint[0] if self.joint and self.joint[0] else tuple(range(num_attributes))
         self.model = FactoredModel(num_attributes, num_predicates, success_window)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
-                                 explore_location=location, outcome_prior=OUTCOME_MODELS[outcomes],
-                                 eval_min_tries=1 if eval_options == "tried" else None)
+                                 strategies=self.strategies)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
         self.head_capacity = int(head_capacity)
         self.rng = np.random.default_rng(seed)
         self.evaluate_mode = False
         self.option_runs = 0
-        self.stranded_runs = 0  # explore runs started because nothing was reachable (explore_scope=local)
-        self.explore_rounds = 1  # explore budgets are explore_rounds * n_explore (explore_scope=local)
+        self.stranded_runs = 0  # explore runs started because nothing was reachable (shared budgets)
+        self.explore_rounds = 1  # explore budgets are explore_rounds * n_explore (shared budgets)
         self._V = {True: np.zeros(0), False: np.zeros(0)}  # keyed by "optimistic"
         self._Q = {True: np.zeros(0), False: np.zeros(0)}
         self._dirty = {True: True, False: True}
@@ -189,65 +147,18 @@ class RMaxPlanner:
             self.model.alive[idx] = True
         return idx
 
-    def _add_predicted_states(self) -> None:
-        """unseen_states=predicted: add every never-seen state that a known option's live outcome
-        leads to from a state reached or predicted, until none is left (a closure: each new
-        state brings its own applicable options). Runs when the model's structure or its known
-        options changed."""
-        m = self.model
-        if self.predicates is None:
-            return
-        while True:
-            known = self.vi.known_options(m, m.tries.view().astype(np.float64), True)
-            key = (m.structure_version, int(known.sum()))
-            if key == self._predicted_key:
-                return
-            self._predicted_key = key
-            a = self.vi._structure(m)  # the entry arrays of this structure, cached for the solve that follows
-            e_pair, e_out = a["entry_pair"], a["entry_outcome"]
-            count, term = m.outcome_count.view()[e_out], m.outcome_terminal.view()[e_out]
-            live = ((a["entry_next"] == UNDISCOVERED) & known[a["entry_option"]] & (count > term)
-                    & m.alive.view()[a["pair_state"][e_pair]]) if len(e_pair) else np.zeros(0, bool)
-            new = {apply_diff(m.state_attrs[m.pair_state[e_pair[e]]], m.outcome_diff[e_out[e]])
-                   for e in np.flatnonzero(live)}
-            for target in new:
-                self.observe_state(target, self.predicates(np.asarray(target, np.int64)))
-            self.predicted_states += len(new)
-
-    def _renew_spent_budgets(self) -> None:
-        """explore_scope=local: once no explore run, unknown option or reward is left at any state
-        reached alive, every explore budget grows by N_explore (shared budgets give a
-        hard-to-leave location N_explore random runs in all, where per-state budgets gave it one
-        N_explore per key configuration; a known reward is exploited, not explored past).
-        Explore runs a stranded state took beyond its budget count against its later rounds:
-        they were random runs from there too."""
-        m, vi = self.model, self.vi
-        # with no state reached alive yet no new budget could ever be drawn on (nor end the loop)
-        if not self.shared_explore or not m.alive.view().any() or vi.n_explore == 0:
-            return
-        while not vi.optimism_sources(m).any():
-            self._new_explore_round()
-
-    def _new_explore_round(self) -> None:
-        """Every explore budget grows by N_explore (explore_scope=local)."""
+    def new_explore_round(self) -> None:
+        """Every explore budget grows by N_explore (shared budgets, once nothing is left to try)."""
         self.explore_rounds += 1
         self.vi.n_explore = self.config["n_explore"] * self.explore_rounds
         self._dirty[True] = True
-
-    def _stranded(self, state: int, best_q: float) -> bool:
-        """explore_scope=local: the best option is worth next to nothing (< 1% of R-Max) and no
-        explore run, unknown option or reward is reachable from ``state`` over known options.
-        Such a state explores; at an episode's start it means every source left is out of reach
-        for good (a rarely reached key configuration's last explore run), so budgets grow."""
-        return (self.shared_explore and best_q < 0.01 * self.vi.vmax
-                and not self.vi.reaches_optimism(self.model, state))
 
     def replan(self, optimistic: bool = True) -> None:
         """Warm-started value iteration (R-Max when optimistic, else evaluation planning)."""
         t0 = time.perf_counter()
         if optimistic:
-            self._add_predicted_states()
-            self._renew_spent_budgets()
+            self.strategies.unseen.expand(self)
+            self.strategies.budgets.renew_spent(self)
         V, Q, sweeps = self.vi.solve(self.model, self._V[optimistic], optimistic)
         self._V[optimistic], self._Q[optimistic], self._dirty[optimistic] = V, Q, False
         self.last_sweeps, self.last_replan_ms = sweeps, (time.perf_counter() - t0) * 1e3
@@ -287,16 +198,17 @@ class RMaxPlanner:
                episode_start: bool = False) -> OptionChoice:
         """Greedy option at ``abstract`` (random tie-breaking); evaluation mode plans over known
         options only and falls back to explore where none is known. ``episode_start``: the
-        state an episode begins in (explore_scope=local renews the budgets when nothing worth
-        trying is reachable even from there, see :meth:`_stranded`)."""
+        state an episode begins in (shared budgets grow when nothing worth trying is reachable
+        even from there, see ``SharedExploreBudgets.stranded``)."""
         evaluate = self.evaluate_mode if evaluate is None else bool(evaluate)
         q = self.q_values(abstract, predicates, evaluate)
         s = self.model.state_index[tuple(int(v) for v in np.asarray(abstract).reshape(-1))]
-        stranded = bool(q) and not evaluate and self._stranded(s, max(q.values()))
+        budgets = self.strategies.budgets
+        stranded = bool(q) and not evaluate and budgets.stranded(self, s, max(q.values()))
         if stranded and episode_start and self.config["n_explore"] > 0:
-            self._new_explore_round()
+            self.new_explore_round()
             q = self.q_values(abstract, predicates, evaluate)
-            stranded = self._stranded(s, max(q.values()))
+            stranded = budgets.stranded(self, s, max(q.values()))
         if q:
             opts = np.fromiter(q.keys(), np.int64, len(q))
             vals = np.fromiter(q.values(), np.float64, len(q))
@@ -399,7 +311,8 @@ class RMaxPlanner:
         """A planner built from a checkpoint's ``config``; settings of switches retired since
         the checkpoint was written are dropped, so the report loads runs of older versions."""
         params = inspect.signature(cls).parameters
-        return cls(**{k: v for k, v in config.items() if k in params})
+        names = {k: config[k] for k in STRATEGIES if k in config}
+        return cls(**{k: v for k, v in config.items() if k in params}, strategies=PlannerStrategies.named(**names))
 
     def state_dict(self) -> dict:
         """Picklable plain python / numpy checkpoint."""
@@ -423,14 +336,13 @@ class RMaxPlanner:
                     f"this planner {self.config[key]}"
                 )
         self.model = FactoredModel.from_state_dict(sd["model"])
-        self.vi._version = self.vi._groups_key = None
+        self.vi.reset()
         self.rng.bit_generator.state = sd["rng"]
         self.option_runs = sd["option_runs"]
         self.stranded_runs = sd.get("stranded_runs", 0)
         self.predicted_states = sd.get("predicted_states", 0)
-        self._predicted_key = None
         # grown budgets belong to shared ones: a run resumed with explore_scope=state starts over at N
-        self.explore_rounds = sd.get("explore_rounds", 1) if self.shared_explore else 1
+        self.explore_rounds = sd.get("explore_rounds", 1) if self.strategies.budgets.shared else 1
         self.vi.n_explore = self.config["n_explore"] * self.explore_rounds
         self.evaluate_mode = sd["evaluate_mode"]
         self._V = {k: np.asarray(v, np.float64).copy() for k, v in sd["V"].items()}

@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from daqn.planner.explore_scope import explore_groups
 from daqn.planner.model import UNDISCOVERED, FactoredModel
-
-MIN_REACH = 0.05  # with an outcome prior: an outcome less likely than this at a state leads nowhere
+from daqn.planner.strategies import PlannerStrategies
 
 
 class ValueIteration:
@@ -43,26 +41,14 @@ class ValueIteration:
             could still learn it; a weak option keeps its R-Max value up to ``m_weak`` tries.
         weak_success: an option is weak while its recent evaluation success rate is below this
             (or it has no evaluation run yet).
-        explore_location: attribute indices of the location; given, states that an explore run
-            cannot tell apart share one budget of ``n_explore`` runs (``explore_scope=local``,
-            :mod:`daqn.planner.explore_scope`); ``None`` = one budget per state, the paper.
-        outcome_prior: ``None`` (the paper): an option's outcome distribution is pooled over every
-            state it applies to. A number C: at each state it is the pooled one shrunk towards the
-            runs started there, ``(n_here(d) + C p_pooled(d)) / (n_here + C)``. Why: an option that
-            works in most key configurations can fail in every run from one (its door is locked
-            there, a learned head fails from that start), and pooled, its 10% success kept the
-            planner walking a two-room loop to retry it until the episode's step limit.
-        eval_min_tries: tries after which evaluation planning uses an option (``None`` = m: only
-            known options). 1 plans the evaluation over every option tried, with its empirical
-            outcomes, as the original implementation's evaluation value iteration does: an
-            option on the way to a reward found late is used at once instead of after its m
-            tries, which take as many walks along the whole route.
+        strategies: the planner's strategies (:mod:`daqn.planner.strategies`): who shares an
+            explore budget (bound to the abstraction), the outcome model and the options
+            evaluation planning uses; ``None``: the paper's.
     """
 
     def __init__(self, gamma: float = 0.99, rmax: float = 1.0, m: int = 100, n_explore: int = 100,
                  tol: float = 1e-4, max_iters: int = 1000, m_weak: int | None = None,
-                 weak_success: float = 0.5, explore_location: tuple | None = None,
-                 outcome_prior: float | None = None, eval_min_tries: int | None = None):
+                 weak_success: float = 0.5, strategies: PlannerStrategies | None = None):
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"ValueIteration: gamma must be in [0, 1), got {gamma}")
         if m < 1 or n_explore < 0 or tol <= 0 or max_iters < 1:
@@ -75,23 +61,23 @@ class ValueIteration:
             raise ValueError(f"ValueIteration: need m_weak >= m and weak_success in [0, 1] "
                              f"(got m_weak={m_weak}, m={m}, weak_success={weak_success})")
         self.m_weak, self.weak_success = m_weak, float(weak_success)
-        self.eval_min_tries = m if eval_min_tries is None else int(eval_min_tries)
-        if not 1 <= self.eval_min_tries <= m:
-            raise ValueError(f"ValueIteration: eval_min_tries must be in [1, m={m}], got {eval_min_tries}")
-        if outcome_prior is not None and not outcome_prior > 0:
-            raise ValueError(f"ValueIteration: outcome_prior must be > 0 or None, got {outcome_prior}")
-        self.outcome_prior = None if outcome_prior is None else float(outcome_prior)
-        if explore_location is not None and not len(explore_location):
-            raise ValueError("ValueIteration: explore_location needs at least one attribute index")
-        self.explore_location = None if explore_location is None else tuple(int(i) for i in explore_location)
-        self._groups_key, self._groups = None, np.zeros(0, np.int64)
+        self.strategies = PlannerStrategies() if strategies is None else strategies
+        self.budgets, self.outcomes = self.strategies.budgets, self.strategies.outcomes
+        self.eval_min_tries = self.strategies.evaluation.min_tries(m)
         self.gamma, self.rmax, self.m, self.n_explore = float(gamma), float(rmax), int(m), int(n_explore)
         self.tol, self.max_iters = float(tol), int(max_iters)
         self.vmax = self.rmax / (1.0 - self.gamma)
         self._version = None
         self._cache: dict = {}
 
-    def _structure(self, model: FactoredModel) -> dict:
+    def reset(self) -> None:
+        """Forget cached structure (a checkpoint replaced the model)."""
+        self._version = None
+        self.strategies.reset()
+
+    def structure(self, model: FactoredModel) -> dict:
+        """The model's index arrays (pairs, entries, their order by state), cached until its
+        structure changes."""
         if self._version != model.structure_version:
             a = model.arrays()
             order = np.argsort(a["pair_state"], kind="stable")
@@ -106,34 +92,8 @@ class ValueIteration:
 
     def explore_active(self, model: FactoredModel) -> np.ndarray:
         """bool [S]: the state's explore option is still available."""
-        a = self._structure(model)
-        counts = model.explore_count.view()
-        if self.explore_location is not None:
-            groups = self.explore_groups(model)
-            counts = np.bincount(groups, weights=counts)[groups] if len(groups) else counts
-        return (counts < self.n_explore) | (a["n_pairs_per_state"] == 0)
-
-    def explore_groups(self, model: FactoredModel) -> np.ndarray:
-        """int64 [S]: the explore budget each state draws on (one per state without a location)."""
-        if self.explore_location is None:
-            return np.arange(model.num_states, dtype=np.int64)
-        key = (id(model), model.num_states, len(model.transitions))
-        if key != self._groups_key:
-            self._groups = explore_groups(model.attrs_array, model.preds_array, model.transitions.keys(),
-                                          self.explore_location)
-            self._groups_key = key
-        return self._groups
-
-    def outcome_probs(self, a: dict, st: dict) -> np.ndarray:
-        """float [E]: the probability of each (pair, outcome) entry (see ``outcome_prior``)."""
-        pooled = st["outcome_count"][a["entry_outcome"]] / np.maximum(st["tries"][a["entry_option"]], 1.0)
-        if self.outcome_prior is None:
-            return pooled
-        c = self.outcome_prior
-        p = (st["entry_count"] + c * pooled) / (st["pair_tries"][a["entry_pair"]] + c)
-        # the prior alone keeps a little weight on an outcome that never happened here, and a
-        # loop between two states multiplies it by 1 / (1 - gamma^2): below MIN_REACH it is gone
-        return np.where(p >= MIN_REACH, p, 0.0)
+        a = self.structure(model)
+        return (self.budgets.spent(model) < self.n_explore) | (a["n_pairs_per_state"] == 0)
 
     def known_options(self, model: FactoredModel, tries: np.ndarray, optimistic: bool = True) -> np.ndarray:
         """bool [O]: the option's statistics are used (else it is worth R-Max, or excluded when
@@ -150,7 +110,7 @@ class ValueIteration:
         """bool [S]: what R-Max is drawn to: the state's explore run is still available, or an
         option there is not yet known or has paid a reward. States seen only at an episode's end
         are left out: nothing can be done there."""
-        a = self._structure(model)
+        a = self.structure(model)
         st = model.statistics()
         return self._sources(model, a, st, self.known_options(model, st["tries"], True)[a["pair_option"]])
 
@@ -164,9 +124,9 @@ class ValueIteration:
         """True when known options lead from ``state`` to an explore run, an unknown option or
         a rewarding option (R-Max planning). An exact search: after a warm-started solve the
         value of a state cut off from all of them is only small, not zero. Outcomes that always
-        ended the episode lead nowhere (``solve`` gives them no weight either), nor, with an
-        ``outcome_prior``, outcomes below ``MIN_REACH`` at the pair's state."""
-        a = self._structure(model)
+        ended the episode lead nowhere (``solve`` gives them no weight either), nor outcomes that
+        the outcome model gives no weight at the pair's state."""
+        a = self.structure(model)
         st = model.statistics()
         known = self.known_options(model, st["tries"], True)[a["pair_option"]]
         source = self._sources(model, a, st, known)
@@ -174,8 +134,7 @@ class ValueIteration:
         if len(a["entry_pair"]):
             count = st["outcome_count"][a["entry_outcome"]]
             step &= (count > 0) & (st["outcome_terminal"][a["entry_outcome"]] < count)
-            if self.outcome_prior is not None:
-                step &= self.outcome_probs(a, st) > 0
+            step &= self.outcomes.probs(a, st) > 0
         frm = a["pair_state"][a["entry_pair"][step]]
         to = np.where(a["entry_next"][step] == UNDISCOVERED, frm, a["entry_next"][step])
         reached = np.zeros(model.num_states, bool)
@@ -207,7 +166,7 @@ class ValueIteration:
         carry the optimism instead.
         """
         S = model.num_states
-        a = self._structure(model)
+        a = self.structure(model)
         P = len(a["pair_state"])
         st = model.statistics()
         fill = self.vmax if optimistic else 0.0
@@ -229,7 +188,7 @@ class ValueIteration:
             e_out = a["entry_outcome"][keep]
             cnt = st["outcome_count"][e_out]
             term = np.divide(st["outcome_terminal"][e_out], cnt, out=np.zeros_like(cnt), where=cnt > 0)
-            w = self.gamma * self.outcome_probs(a, st)[keep] * (1.0 - term)
+            w = self.gamma * self.outcomes.probs(a, st)[keep] * (1.0 - term)
         else:
             e_pair = e_next = np.zeros(0, np.int64)
             w = np.zeros(0)
