@@ -27,7 +27,7 @@ def protocols() -> list[str]:
 
 
 def add_acting_argument(parser: argparse.ArgumentParser) -> None:
-    from daqn.envs.repeat_guard import ACTINGS
+    from daqn.agents.strategies import ACTINGS
 
     parser.add_argument("--acting", choices=ACTINGS, default=None,
                         help="how L0 picks its action (default: as the run did, its agent.acting)")
@@ -74,7 +74,7 @@ def evaluate_checkpoint(ckpt: dict, frames: int, epsilon: float, seed: int | Non
         eval_env.close()
     returns = report.pop("returns")
     return {"frames_trained": ckpt.get("frames"), "epsilon": epsilon, "eval_frames": frames,
-            "max_episode_steps": max_episode_steps, "eval_seed": seed, "acting": getattr(agent.skills, "acting", None),
+            "max_episode_steps": max_episode_steps, "eval_seed": seed, "acting": agent.skills.acting and agent.skills.acting.name,
             "mean_return": mean, "episodes": len(returns),
             "returns": {f"{r:g}": n for r, n in sorted(Counter(returns).items())}, **report}
 

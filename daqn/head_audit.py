@@ -92,7 +92,7 @@ def audit_heads(agent, env, min_tries: int = 100, max_steps: int = 100, epsilon:
     tried actions first.
     """
     rng = np.random.default_rng(seed)
-    no_repeat = getattr(agent.skills, "acting", None) == "no_repeat"
+    no_repeat = agent.skills.acting is not None and agent.skills.acting.mask_key is not None
     grid_env = gym_envs_of(env)[0]
     projection = env.projection
     model = agent.planner.model

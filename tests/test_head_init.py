@@ -141,3 +141,32 @@ def test_unknown_head_init_is_refused():
 
     with pytest.raises(InstantiationException, match="head_init='copy' is unknown; choose one of fresh, sibling"):
         build_agent("env=toy_mr", "agent.network.head_init=copy")
+
+
+def test_a_head_init_strategy_of_your_own_decides_what_a_new_head_copies():
+    """The allocator asks its strategy (daqn/agents/strategies.py) which trained head a new option's
+    head copies: here every later option copies option 0's, which no sibling rule would give."""
+    from daqn.agents.strategies import FreshHeads
+
+    class FromTheFirstOption(FreshHeads):
+        name = "first_option"
+
+        def start_from(self, model, option, joint=()):
+            return 0 if option > 0 else None
+
+    torch.manual_seed(0)
+    _, env, _, agent = build_agent("env=toy_mr")
+    agent.heads.head_init = FromTheFirstOption()
+    spec = agent.spec
+    start = np.zeros(spec.num_attributes, np.int64)
+    key, moved = start.copy(), start.copy()
+    key[spec.index("keys_held")], key[spec.index("key_0")] = 1, 1
+    moved[spec.index("sector")] = 1
+    first = _discover(agent, start, key)
+    agent.heads(STEP)
+    later = _discover(agent, start, moved)  # a move, no sibling of the key pickup
+    agent.heads(STEP)
+    weight = _heads(agent)[0]
+    assert first == 0 and agent.heads.copied == {later: 0}
+    assert torch.equal(weight[later + 1], weight[1]) and not torch.equal(weight[later + 1], weight[later + 2])
+    env.close()

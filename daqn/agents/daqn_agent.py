@@ -11,8 +11,8 @@ import torch
 from tensordict import TensorDictBase
 
 from daqn.agents.common import StepHook, mean_eval_return
-from daqn.agents.head_init import HEAD_INITS
 from daqn.agents.skills import LearnedSkills, OracleSkills
+from daqn.agents.strategies import L0Strategies
 from daqn.config import PlannerConfig
 from daqn.errors import ConfigError
 from daqn.planner.collector import PlannerCollector
@@ -43,9 +43,7 @@ class DAQNAgent:
                  _target_: str | None = None):
         if l0 not in L0_KINDS:
             raise ValueError(f"agent.l0={l0!r} is unknown; choose one of {', '.join(L0_KINDS)}")
-        if network.head_init not in HEAD_INITS:
-            raise ConfigError(f"agent.network.head_init={network.head_init!r} is unknown; "
-                             f"choose one of {', '.join(HEAD_INITS)}")
+        l0_strategies = L0Strategies.named(acting, network.head_init)  # refuses an unknown name
         self.name, self.l0, self.device = name, l0, torch.device(device)
         spec = env.abstraction
         self.spec = spec
@@ -56,7 +54,7 @@ class DAQNAgent:
             self.skills = OracleSkills(env, seed)
         else:
             self.skills = LearnedSkills(env, self.planner, self.device, seed, network, replay, optim, learner,
-                                        planner.min_epsilon, relabel_fraction, success_fraction, acting)
+                                        planner.min_epsilon, relabel_fraction, success_fraction, l0_strategies)
         self.l0_policy = self.skills.policy
         self.planner_policy = PlannerPolicy(self.planner)
         self.policy = Sequence(self.planner_policy, self.l0_policy)

@@ -23,11 +23,7 @@ from __future__ import annotations
 
 from daqn.planner.model import FactoredModel
 
-__all__ = ["sibling_option", "HEAD_INITS"]
-
-#: ``agent.network.head_init`` values: "fresh" (every head from its own random init, the
-#: paper's silence read literally) or "sibling" (copy the sibling's head, :func:`sibling_option`)
-HEAD_INITS = ("fresh", "sibling")
+__all__ = ["sibling_option"]
 
 
 def sibling_option(model: FactoredModel, option: int, joint: tuple = ()) -> int | None:

@@ -15,12 +15,11 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from daqn.agents.common import DevicePolicy, action_spec, make_learner, make_replay, make_trunk, observation_shape
-from daqn.agents.head_init import sibling_option
 from daqn.agents.policy import make_policy
 from daqn.agents.qnet import make_q_module
 from daqn.agents.relabel import RELABEL_KEYS, L1StateTags, OptionRelabeler
+from daqn.agents.strategies import FreshHeads, L0Strategies
 from daqn.agents.success_replay import SuccessReplay
-from daqn.envs.repeat_guard import ACTINGS, MASK_KEY, ensure_repeat_guard
 from daqn.planner.module import Sequence
 from daqn.planner.planner import EXPLORE_HEAD, RMaxPlanner, head_of, heads_needed
 
@@ -30,17 +29,19 @@ __all__ = ["HeadAllocator", "EvalEpsilon", "LearnedSkills", "OracleSkills"]
 class HeadAllocator(TensorDictModuleBase):
     """Gives every option the planner has discovered its own L0 head before the policy acts.
 
-    With ``learner`` given (training), each option discovered from then on starts its head as a
-    copy of its sibling option's head (:func:`~daqn.agents.head_init.sibling_option`) when it
-    has one. Evaluation uses an allocator without: the options it finds are undone afterwards.
+    With ``learner`` given (training), each option discovered from then on starts its head as
+    ``head_init`` says (:class:`~daqn.agents.strategies.SiblingHeads`: a copy of its sibling
+    option's trained head, when it has one). Evaluation uses an allocator without: the options it
+    finds are undone afterwards.
     """
 
     in_keys = ["head"]
     out_keys: list = []
 
-    def __init__(self, planner: RMaxPlanner, qnet, learner=None):
+    def __init__(self, planner: RMaxPlanner, qnet, learner=None, head_init: FreshHeads | None = None):
         super().__init__()
         self.planner, self.qnet, self.learner = planner, qnet, learner
+        self.head_init = head_init if head_init is not None else FreshHeads()
         self._next_option = None  # first option whose head is still to be set up
         self.copied: dict[int, int] = {}  # option -> sibling whose head it started from
 
@@ -53,7 +54,7 @@ class HeadAllocator(TensorDictModuleBase):
             if self._next_option is None:  # a fresh run, or options restored with their heads
                 self._next_option = model.num_options
             for option in range(self._next_option, model.num_options):
-                sibling = sibling_option(model, option, self.planner.joint)
+                sibling = self.head_init.start_from(model, option, self.planner.joint)
                 if sibling is not None:
                     self.learner.copy_head(head_of(sibling), head_of(option))
                     self.copied[option] = sibling
@@ -94,21 +95,17 @@ class LearnedSkills:
         network, replay, optim, learner: the agent's config nodes.
         min_epsilon: evaluation epsilon cap's default (``agent.planner.min_epsilon``).
         relabel_fraction, success_fraction: the recipe's shares of relabelled and successful rows.
-        acting: ``"epsilon_greedy"`` (the paper) or ``"no_repeat"``: the greedy action is the best
-            of those tried least often from this observation in the option run (the env's
-            ``action_mask``, daqn/envs/repeat_guard.py; added to ``env`` if it lacks one).
+        strategies: how L0 acts and how a new option's head starts
+            (:class:`~daqn.agents.strategies.L0Strategies`; default: the paper's).
     """
 
     def __init__(self, env, planner: RMaxPlanner, device, seed: int, network, replay, optim, learner,
                  min_epsilon: float, relabel_fraction: float = 0.0, success_fraction: float = 0.0,
-                 acting: str = "epsilon_greedy"):
-        if acting not in ACTINGS:
-            raise ValueError(f"agent.acting={acting!r} is unknown; choose one of {', '.join(ACTINGS)}")
-        self.acting = acting
-        mask_key = None
-        if acting == "no_repeat":
-            ensure_repeat_guard(env)
-            mask_key = MASK_KEY
+                 strategies: L0Strategies | None = None):
+        strategies = strategies if strategies is not None else L0Strategies()
+        self.acting = strategies.acting
+        self.acting.prepare(env)
+        mask_key = self.acting.mask_key
         q = make_q_module(make_trunk(observation_shape(env), network.hidden),
                           int(action_spec(env).space.n), capacity=network.head_capacity).to(device)
         self.qnet = q.module
@@ -131,15 +128,14 @@ class LearnedSkills:
             self.success = SuccessReplay(self.replay, lambda: planner.model, lambda: self.qnet.num_heads,
                                          success_fraction, learner.gamma, seed=seed + 1, then=self.relabel)
         self.learner = make_learner(q, learner, optim, batch_transform=self.relabel if self.success is None else None)
-        self.heads = HeadAllocator(planner, self.qnet, self.learner if network.head_init == "sibling" else None)
+        self.heads = HeadAllocator(planner, self.qnet, self.learner, strategies.head_init)
         self.policy = Sequence(self.heads, greedy)
         # a multi-process collector's workers: heads for their planner copy's options, no learner
         self.worker_policy = lambda worker_planner: Sequence(HeadAllocator(worker_planner, self.qnet), greedy)
         eval_heads = HeadAllocator(planner, self.qnet)
 
         def eval_policy_for(eval_env):
-            if mask_key is not None:
-                ensure_repeat_guard(eval_env)
+            self.acting.prepare(eval_env)
             return Sequence(eval_heads, self.eval_epsilon, greedy)
 
         self.eval_policy_for = eval_policy_for
@@ -186,7 +182,7 @@ class OracleSkills:
     """Perfect skills (``agent.l0=oracle``, grid worlds): each option planned on the env's own
     simulator; nothing to learn or store. The planner's upper bound on what a learned L0 allows."""
 
-    qnet = replay = learner = heads = relabel = success = loss = None
+    qnet = replay = learner = heads = relabel = success = loss = acting = None
     tags_l1_states = False
 
     def __init__(self, env, seed: int):

@@ -18,8 +18,9 @@ on, and in a finite deterministic world a walk that tries each cell's actions in
 reachable cell (a rotor-router walk), so the option's goal too. Random actions (epsilon) stay
 uniform over all actions. The mask never rules out every action.
 
-The grid worlds' envs carry it (``make_env``); ``agent.acting=no_repeat`` reads it, and adds it to
-an env of your own that lacks it (:func:`ensure_repeat_guard`).
+The grid worlds' envs carry it (``make_env``); ``agent.acting=no_repeat``
+(:class:`daqn.agents.strategies.NoRepeat`) reads it, and adds it to an env of your own that lacks
+it (:func:`ensure_repeat_guard`).
 """
 from __future__ import annotations
 
@@ -31,11 +32,9 @@ from torchrl.envs import EnvBase, Transform, TransformedEnv
 
 from daqn.errors import ConfigError
 
-__all__ = ["RepeatGuard", "RunMemory", "ensure_repeat_guard", "MASK_KEY", "ACTINGS"]
+__all__ = ["RepeatGuard", "RunMemory", "ensure_repeat_guard", "MASK_KEY"]
 
 MASK_KEY = "action_mask"
-#: ``agent.acting``: how L0 picks its action from the Q-values
-ACTINGS = ("epsilon_greedy", "no_repeat")
 
 
 class RunMemory:
