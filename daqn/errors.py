@@ -12,3 +12,11 @@ class UsageError(Exception):
 
 class ConfigError(UsageError, ValueError):
     """A config value outside its domain or choices, or a resume that would change the run."""
+
+
+def choose(choices: dict, key: str, name: str):
+    """``choices[name]`` (a preset's strategy by its name), or a ConfigError that names ``key``
+    and the choices."""
+    if name not in choices:
+        raise ConfigError(f"{key}={name!r} is unknown; choose one of {', '.join(choices)}")
+    return choices[name]

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 from daqn.agents.head_init import sibling_option
 from daqn.envs.repeat_guard import MASK_KEY, ensure_repeat_guard
-from daqn.errors import ConfigError
+from daqn.errors import choose
 
 __all__ = ["EpsilonGreedy", "NoRepeat", "FreshHeads", "SiblingHeads", "L0Strategies", "ACTINGS", "HEAD_INITS"]
 
@@ -76,12 +76,6 @@ ACTINGS = {c.name: c for c in (EpsilonGreedy, NoRepeat)}
 HEAD_INITS = {c.name: c for c in (FreshHeads, SiblingHeads)}
 
 
-def _named(choices: dict, key: str, name: str):
-    if name not in choices:
-        raise ConfigError(f"{key}={name!r} is unknown; choose one of {', '.join(choices)}")
-    return choices[name]()
-
-
 @dataclass
 class L0Strategies:
     """The two strategies of one learned L0 (the defaults are the paper's)."""
@@ -92,4 +86,5 @@ class L0Strategies:
     @classmethod
     def named(cls, acting: str = "epsilon_greedy", head_init: str = "fresh") -> "L0Strategies":
         """The strategies of the config names (``agent.acting``, ``agent.network.head_init``)."""
-        return cls(_named(ACTINGS, "agent.acting", acting), _named(HEAD_INITS, "agent.network.head_init", head_init))
+        return cls(choose(ACTINGS, "agent.acting", acting)(),
+                   choose(HEAD_INITS, "agent.network.head_init", head_init)())

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from daqn.errors import ConfigError
+from daqn.errors import choose
 from daqn.planner.explore_scope import explore_groups
 from daqn.planner.model import UNDISCOVERED, apply_diff
 
@@ -263,10 +263,7 @@ STRATEGIES = {
 
 
 def _strategy_class(key: str, name: str):
-    choices = STRATEGIES[key]
-    if name not in choices:
-        raise ConfigError(f"RMaxPlanner: {key}={name!r} is unknown; choose one of {', '.join(choices)}")
-    return choices[name]
+    return choose(STRATEGIES[key], f"RMaxPlanner: {key}", name)
 
 
 @dataclass
