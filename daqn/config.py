@@ -75,6 +75,9 @@ class PlannerConfig:
     # the options evaluation runs plan over: "known" (m tries) or "tried" (every option tried, with
     # its empirical outcomes, as the original implementation evaluates; daqn/planner/value_iteration.py)
     eval_options: str = "known"
+    # an option still weak after m_weak tries: "write_off" (known with what its runs showed, for
+    # good) or "retry" (more tries after a rest, daqn/planner/strategies.py)
+    weak_options: str = "write_off"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

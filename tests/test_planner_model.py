@@ -209,6 +209,63 @@ def test_a_weak_option_keeps_its_rmax_value_until_m_weak_tries():
         ValueIteration(m=10, m_weak=5)
 
 
+def test_a_written_off_weak_option_is_retried_after_a_rest_that_doubles():
+    # o (state 0 -> 1) fails every run; back (1 -> 0) spends the planner's option runs elsewhere
+    from daqn.planner.planner import RMaxPlanner
+    from daqn.planner.strategies import RetryWeak
+
+    def planner_with(weak):
+        planner = RMaxPlanner(1, 0, m=10, n_explore=0, m_weak=30, strategies=PlannerStrategies(weak=weak))
+        planner.observe_state([0], []), planner.observe_state([1], [])
+        return planner, planner.model.add_option(((0, 0, 1),), []), planner.model.add_option(((0, 1, 0),), [])
+
+    def fail(planner, o, runs):
+        for _ in range(runs):
+            planner.record(planner.choice_for([0], [], o), 0.0, [0], [], terminal=False)
+
+    def elsewhere(planner, back, runs):
+        for _ in range(runs):
+            planner.record(planner.choice_for([1], [], back), 0.0, [0], [], terminal=False)
+
+    planner, o, back = planner_with(RetryWeak(rest=5, tries=10))
+    vmax = planner.vi.vmax
+    fail(planner, o, 30)
+    assert planner.q_values([0], [])[o] < vmax  # written off at m_weak
+    elsewhere(planner, back, 4)
+    assert planner.q_values([0], [])[o] < vmax  # resting
+    elsewhere(planner, back, 1)
+    assert planner.q_values([0], [])[o] == pytest.approx(vmax)  # rested: 10 more tries
+    fail(planner, o, 9)
+    assert planner.q_values([0], [])[o] == pytest.approx(vmax)
+    fail(planner, o, 1)
+    assert planner.q_values([0], [])[o] < vmax
+    elsewhere(planner, back, 9)
+    assert planner.q_values([0], [])[o] < vmax  # the second rest is twice as long
+    saved = planner.state_dict()
+    elsewhere(planner, back, 1)
+    assert planner.q_values([0], [])[o] == pytest.approx(vmax)
+    # the retries and rests come back from a checkpoint, and an older one starts every rest at load
+    again, _, _ = planner_with(RetryWeak(rest=5, tries=10))
+    again.load_state_dict(saved)
+    assert again.q_values([0], [])[o] < vmax
+    elsewhere(again, back, 1)
+    assert again.q_values([0], [])[o] == pytest.approx(vmax)
+    del saved["weak_options"]
+    older, _, _ = planner_with(RetryWeak(rest=5, tries=10))
+    older.load_state_dict(saved)
+    elsewhere(older, back, 4)
+    assert older.q_values([0], [])[o] < vmax
+    elsewhere(older, back, 1)
+    assert older.q_values([0], [])[o] == pytest.approx(vmax)
+    # written off for good: no rest brings it back
+    paper, o, back = planner_with(PlannerStrategies().weak)
+    fail(paper, o, 30)
+    elsewhere(paper, back, 100)
+    assert paper.q_values([0], [])[o] < vmax
+    with pytest.raises(ValueError, match="rest >= 1"):
+        RetryWeak(rest=0)
+
+
 def test_checkpoint_roundtrip_keeps_structure_and_counts():
     rng = np.random.default_rng(2)
     m = random_model(rng, runs=100)
@@ -359,13 +416,14 @@ def test_the_presets_planner_strategies_follow_the_env_name():
 
     def strategies(preset, env):
         planner = preset_config(preset, env).agent.planner
-        return planner.unseen_states, planner.outcomes, planner.eval_options
+        return planner.unseen_states, planner.outcomes, planner.eval_options, planner.weak_options
 
-    assert strategies("daqn", "toy_mr") == ("predicted", "per_state", "tried")
-    assert strategies("daqn", "four_rooms") == strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known")
+    assert strategies("daqn", "toy_mr") == ("predicted", "per_state", "tried", "retry")
+    assert strategies("daqn", "four_rooms") == ("stay", "pooled", "known", "retry")
+    assert strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known", "write_off")
 
 
-@pytest.mark.parametrize("key", ["explore_scope", "outcomes", "unseen_states", "eval_options"])
+@pytest.mark.parametrize("key", ["explore_scope", "outcomes", "unseen_states", "eval_options", "weak_options"])
 def test_every_strategy_name_comes_back_from_a_checkpoint(key):
     from daqn.planner.planner import RMaxPlanner
     from daqn.planner.strategies import STRATEGIES

@@ -1,4 +1,4 @@
-"""SuccessReplay: a share of each batch from runs that reached an option's goal, balanced over options.
+"""SuccessReplay: a share of each batch from runs that reached an option's goal, weighted by the options' need.
 
 A real DAQN loop on Toy MR (its sectors give options within a few hundred frames) fills the
 replay; every replaced row is checked against the rule: its run started in the option's start
@@ -7,6 +7,7 @@ Monte-Carlo return is gamma ** steps_left.
 """
 from __future__ import annotations
 
+import copy
 import sys
 from collections import Counter
 from pathlib import Path
@@ -60,9 +61,16 @@ def test_every_replaced_row_is_a_step_of_a_run_that_reached_its_options_goal(age
     check_rows(agent, out, success.drawn)
 
 
-def test_draws_are_balanced_over_the_options_not_over_rows(agent):
-    success = SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: agent.qnet.num_heads,
+def test_draws_follow_the_options_need_not_the_rows(agent):
+    # one option succeeds in every evaluation run, the others in none: a start state of the
+    # strong one weighs floor = 0.1, of a failing one 1.1
+    model = copy.deepcopy(agent.planner.model)
+    success = SuccessReplay(agent.replay, lambda: model, lambda: agent.qnet.num_heads,
                             fraction=1.0, gamma=0.99, seed=4)
+    success.rebuild()
+    strong = int(success._table["head"][0]) - 1
+    for o in range(model.num_options):
+        model.eval_results[o].extend([o == strong] * 10)
     success.rebuild()
     table = success._table
     rows_per_head = Counter()
@@ -73,10 +81,13 @@ def test_draws_are_balanced_over_the_options_not_over_rows(agent):
     for _ in range(20):
         drawn.update(success.sample(200)["head"].tolist())
     assert set(drawn) == set(rows_per_head)
-    groups = Counter(table["head"].tolist())  # an option is drawn once per start state it has
-    total = sum(drawn.values())
+    weight = Counter()  # an option is drawn once per start state it has, by its need
+    for head in table["head"].tolist():
+        weight[head] += 0.1 if head == strong + 1 else 1.1
+    total, total_weight = sum(drawn.values()), sum(weight.values())
     for head, count in drawn.items():
-        assert count / total == pytest.approx(groups[head] / len(table["head"]), abs=0.05)
+        assert count / total == pytest.approx(weight[head] / total_weight, abs=0.05)
+    assert drawn[strong + 1] / total < 0.5 * sum(table["head"] == strong + 1).item() / len(table["head"])
     # uniform draws would follow the rows, which are far from even
     assert max(rows_per_head.values()) > 3 * min(rows_per_head.values())
 
@@ -104,6 +115,8 @@ def test_bad_arguments_are_refused(agent):
         SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, fraction=1.5)
     with pytest.raises(ValueError, match="rebuild_every"):
         SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, rebuild_every=0)
+    with pytest.raises(ValueError, match="floor"):
+        SuccessReplay(agent.replay, lambda: agent.planner.model, lambda: 2, floor=0.0)
 
 
 def test_a_checkpoint_keeps_the_draws_and_the_index_is_rebuilt_on_load(agent):

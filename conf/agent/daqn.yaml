@@ -26,6 +26,7 @@ planner:
   # after the last room instead of 111k (the goal's option needs m runs that end the episode)
   eval_options: "${per_env:${env.name}, {toy_mr: tried}, known}"
   m_weak: 300           # an option failing its evaluation runs keeps its R-Max value for 300 tries
+  weak_options: retry   # and, still weak, 100 more after a rest of 20k option runs (doubling)
 network:
   # not a paper constant but a size: Atari expects "hundreds or thousands" of L0 AMDPs
   head_capacity: "${per_env:${env.name}, {montezuma: 2000, venture: 2000}, 300}"

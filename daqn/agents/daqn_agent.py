@@ -193,7 +193,7 @@ def make_planner(spec, planner, head_capacity: int, seed: int, projection=None) 
         joint_attributes=[joint_group(spec, planner.joint_attributes)],
         m_weak=planner.m_weak, weak_success=planner.weak_success,
         strategies=PlannerStrategies.named(planner.explore_scope, planner.outcomes, planner.unseen_states,
-                                           planner.eval_options,
+                                           planner.eval_options, planner.weak_options,
                                            predicates=None if projection is None else projection.predicates),
     )
 

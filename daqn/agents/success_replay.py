@@ -11,6 +11,10 @@ included; the reward and Monte-Carlo return are recomputed for that option, as i
 :mod:`daqn.agents.relabel`). Drawing a share of each batch from such runs, a (start state,
 goal) pair at a time rather than a row at a time, gives every known option's head its
 successes, however rare (an option that applies in several states is drawn once per state).
+A pair is drawn in proportion to its option's need, ``floor + 1 - success rate``: on the original
+Toy MR map at 2.05M frames seed 2's 490 pairs shared the draws evenly, and the option that held
+it at 18 rooms (10% success) got 0.4% of them; the others' options averaged 0.97, and their own
+runs already fill the uniform rows.
 
 The index (storage rows grouped by the (start state, goal) pair their run achieved) is rebuilt every
 ``rebuild_every`` calls from the replay's ``l1_state`` / ``run_end_l1_state`` columns (the
@@ -45,7 +49,8 @@ class SuccessReplay:
         num_heads: callable giving the number of L0 heads allocated (:func:`~daqn.planner.planner.head_of`).
         fraction: share of each batch drawn from successful runs (0 = the paper).
         gamma: discount of the recomputed Monte-Carlo return (the replay's).
-        rebuild_every: calls between two rebuilds of the index.
+        rebuild_every: calls between two rebuilds of the index (and of the pairs' weights).
+        floor: the weight a pair of an option at success rate 1 keeps (its option's need is 0).
         seed: seed of the draws.
         then: applied (in place) to the uniformly drawn rows of each batch, e.g. the
             :class:`~daqn.agents.relabel.OptionRelabeler`; the successful rows keep their option.
@@ -53,13 +58,17 @@ class SuccessReplay:
 
     def __init__(self, replay, model: Callable[[], FactoredModel], num_heads: Callable[[], int],
                  fraction: float = 0.25, gamma: float = 0.99, rebuild_every: int = 1000,
-                 seed: int | None = None, then: Callable[[TensorDictBase], TensorDictBase] | None = None):
+                 seed: int | None = None, then: Callable[[TensorDictBase], TensorDictBase] | None = None,
+                 floor: float = 0.1):
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"SuccessReplay: fraction must be in [0, 1], got {fraction}")
+        if not floor > 0.0:
+            raise ValueError(f"SuccessReplay: floor must be > 0, got {floor}")
         if rebuild_every < 1:
             raise ValueError(f"SuccessReplay: rebuild_every must be >= 1, got {rebuild_every}")
         self.replay, self._model, self.num_heads, self.then = replay, model, num_heads, then
         self.fraction, self.gamma, self.rebuild_every = float(fraction), float(gamma), int(rebuild_every)
+        self.floor = float(floor)
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(int(seed))
@@ -72,7 +81,8 @@ class SuccessReplay:
         pairs that are a known option's move (rows of runs that ended where they began, in an unknown
         state or in no option's goal are left out). The index is one table of tensors: ``rows`` (the
         storage rows, a group after another), ``first`` / ``size`` (each group's slice), ``head``,
-        ``start`` and ``end`` (each group's option head and states)."""
+        ``start`` and ``end`` (each group's option head and states) and ``weight`` (its option's
+        need: ``floor + 1 -`` its evaluation success rate, 1 before any evaluation run)."""
         self._table = None
         if len(self.replay) == 0:
             return
@@ -85,11 +95,13 @@ class SuccessReplay:
         width = model.num_states  # > every stored index: states are never removed
         pairs, inverse = torch.unique(start[moved] * width + end[moved], return_inverse=True)
         counts = torch.bincount(inverse, minlength=pairs.numel())
-        heads = []
+        heads, needs = [], []
+        rates = model.eval_success_rates()
         for p in pairs.tolist():
             s, e = divmod(p, width)
             option = next((o for o, goal in zip(*model.option_goals(s)) if goal == e), None)
             heads.append(-1 if option is None else head_of(option))
+            needs.append(1.0 if option is None or rates[option] != rates[option] else 1.0 - rates[option])
         heads = torch.tensor(heads, dtype=torch.int64)
         known = heads >= 0
         if not known.any():
@@ -98,21 +110,22 @@ class SuccessReplay:
         rows = moved[keep][torch.argsort(inverse[keep], stable=True)]
         size = counts[known]
         self._table = {"rows": rows, "first": torch.cumsum(size, 0) - size, "size": size, "head": heads[known],
-                       "start": pairs[known] // width, "end": pairs[known] % width}
+                       "start": pairs[known] // width, "end": pairs[known] % width,
+                       "weight": self.floor + torch.tensor(needs, dtype=torch.float64)[known]}
 
     def __len__(self) -> int:
         return len(self.replay)
 
     def _draw(self, k: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Storage rows of ``k`` drawn successful runs (a (start state, goal) pair of a known option
-        uniformly, then a step of one of its runs) and the table groups they came from."""
+        by its option's need, then a step of one of its runs) and the table groups they came from."""
         table = self._table
         if table is None or k == 0:
             return None
         eligible = (table["head"] < int(self.num_heads())).nonzero().squeeze(-1)
         if eligible.numel() == 0:
             return None
-        which = eligible[torch.randint(eligible.numel(), (k,), generator=self.generator)]
+        which = eligible[torch.multinomial(table["weight"][eligible], k, replacement=True, generator=self.generator)]
         offset = (torch.rand(k, generator=self.generator) * table["size"][which]).long()
         return table["rows"][table["first"][which] + offset], which
 

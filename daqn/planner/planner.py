@@ -159,6 +159,7 @@ class RMaxPlanner:
         if optimistic:
             self.strategies.unseen.expand(self)
             self.strategies.budgets.renew_spent(self)
+            self.strategies.weak.renew(self)
         V, Q, sweeps = self.vi.solve(self.model, self._V[optimistic], optimistic)
         self._V[optimistic], self._Q[optimistic], self._dirty[optimistic] = V, Q, False
         self.last_sweeps, self.last_replan_ms = sweeps, (time.perf_counter() - t0) * 1e3
@@ -280,6 +281,8 @@ class RMaxPlanner:
             self._discover(diff, choice.start_predicates)
         self.model.record_transition(choice.start_index, end, choice.option)
         self.option_runs += 1
+        if choice.option != EXPLORE:
+            self.strategies.weak.tried(choice.option, self.option_runs)
         self._dirty[True] = self._dirty[False] = True
         self.replan(True)
         return {"diff": diff, "success": success, "new_state": self.model.num_states > n_states,
@@ -324,6 +327,7 @@ class RMaxPlanner:
             "stranded_runs": self.stranded_runs,
             "explore_rounds": self.explore_rounds,
             "predicted_states": self.predicted_states,
+            "weak_options": self.strategies.weak.state_dict(),
             "evaluate_mode": self.evaluate_mode,
             "V": {k: v.copy() for k, v in self._V.items()},
         }
@@ -341,6 +345,7 @@ class RMaxPlanner:
         self.option_runs = sd["option_runs"]
         self.stranded_runs = sd.get("stranded_runs", 0)
         self.predicted_states = sd.get("predicted_states", 0)
+        self.strategies.weak.load_state_dict(sd.get("weak_options", {}), self.option_runs)
         # grown budgets belong to shared ones: a run resumed with explore_scope=state starts over at N
         self.explore_rounds = sd.get("explore_rounds", 1) if self.strategies.budgets.shared else 1
         self.vi.n_explore = self.config["n_explore"] * self.explore_rounds

@@ -1,6 +1,6 @@
 """The planner's research variants as strategy objects; a preset picks each one by name.
 
-The paper answers four questions one way; on Toy MR the project's recipe (``agent=daqn``)
+The paper answers five questions one way; on Toy MR the project's recipe (``agent=daqn``)
 answers them another (docs/results.md, "The tail is L1's"). Each answer is one class here,
 so the planner and value iteration call a strategy instead of testing a switch:
 
@@ -12,6 +12,7 @@ config key         paper (``agent=daqn_paper``)  other
 ``outcomes``       ``pooled`` over the states    ``per_state``: shrunk towards each state's own runs
 ``unseen_states``  ``stay``: worth no move       ``predicted``: the state joins the model
 ``eval_options``   ``known`` (m tries)           ``tried``: every option tried, as the original code
+``weak_options``   ``write_off`` after m_weak    ``retry``: more tries after a rest
 =================  ===========================  ====================================================
 
 :meth:`PlannerStrategies.named` builds them from those names (``agent.planner.<key>``), and
@@ -252,6 +253,105 @@ class TriedOptions(KnownOptions):
         return 1
 
 
+# ------------------------------------------------------------------ weak options
+class WriteOffWeak:
+    """An option tried ``m_weak`` times counts as known with what its runs showed, for good (with
+    the paper's ``m_weak = m``, every option after its m tries)."""
+
+    name = "write_off"
+
+    def extra_tries(self, num_options: int) -> np.ndarray:
+        """int64 [O]: tries each weak option gets beyond ``m_weak`` (none here)."""
+        return np.zeros(num_options, np.int64)
+
+    def tried(self, option: int, runs: int) -> None:
+        """The planner ran ``option``; ``runs`` counts its option runs so far."""
+
+    def renew(self, planner) -> None:
+        """Called before each R-Max solve."""
+
+    def copy(self) -> "WriteOffWeak":
+        """A fresh strategy of the same settings, for another planner."""
+        return type(self)()
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict, runs: int) -> None:
+        """``runs``: the planner's option runs at the checkpoint."""
+
+
+class RetryWeak(WriteOffWeak):
+    """A weak option whose tries are spent gets ``tries`` more once the planner has made ``rest``
+    option runs without trying it, the rest doubling after each retry.
+
+    Why: written off, an option is never tried again, so its head never sees another run and its
+    zero stays zero. On the original Toy MR map seeds 1 and 2 stopped at 22 and 18 rooms that way:
+    the key in room 14's dead-end corridor (0 of 300 tries) and a two-cell sector between traps
+    in room 18 (10%); at 2.0M frames the replay held no run of the first option at all
+    (docs/notes/2026-12-22-journal.md). Retried after a rest, an option's head has trained on
+    what the success replay holds, and its new runs add successes; a truly impossible option
+    costs ``tries`` runs per rest, a geometric share that shrinks.
+
+    Args:
+        rest: option runs (of any option) between the last try and the first retry.
+        tries: tries each retry grants.
+    """
+
+    name = "retry"
+
+    def __init__(self, rest: int = 20_000, tries: int = 100):
+        if rest < 1 or tries < 1:
+            raise ValueError(f"RetryWeak: need rest >= 1 and tries >= 1, got {rest}, {tries}")
+        self.rest, self.tries = int(rest), int(tries)
+        self.extra = np.zeros(0, np.int64)     # tries granted beyond m_weak, per option
+        self.retries = np.zeros(0, np.int64)   # retries granted, per option (the rest doubles each)
+        self.last_try = np.zeros(0, np.int64)  # the planner's option runs at each option's last run
+        self.runs = 0
+
+    def _grow(self, num_options: int) -> None:
+        if num_options > len(self.extra):
+            new = num_options - len(self.extra)
+            self.extra = np.concatenate([self.extra, np.zeros(new, np.int64)])
+            self.retries = np.concatenate([self.retries, np.zeros(new, np.int64)])
+            self.last_try = np.concatenate([self.last_try, np.full(new, self.runs, np.int64)])
+
+    def extra_tries(self, num_options: int) -> np.ndarray:
+        self._grow(num_options)
+        return self.extra[:num_options]
+
+    def tried(self, option: int, runs: int) -> None:
+        self._grow(option + 1)  # options new since the last run rest from then
+        self.runs = int(runs)
+        self.last_try[option] = self.runs
+
+    def renew(self, planner) -> None:
+        vi, model = planner.vi, planner.model
+        if vi.m_weak <= vi.m or model.num_options == 0:
+            return
+        extra = self.extra_tries(model.num_options)
+        tries = model.tries.view()[: len(extra)].astype(np.int64)
+        weak = ~(model.eval_success_rates() >= vi.weak_success)  # NaN (no evaluation): weak
+        rested = planner.option_runs - self.last_try >= self.rest * 2 ** self.retries
+        retry = weak & (tries >= vi.m_weak + extra) & rested
+        if retry.any():
+            self.extra[retry] = tries[retry] - vi.m_weak + self.tries  # `tries` more from now
+            self.retries[retry] += 1
+            self.last_try[retry] = planner.option_runs  # the next rest starts when these tries end
+
+    def copy(self) -> "RetryWeak":
+        return type(self)(self.rest, self.tries)
+
+    def state_dict(self) -> dict:
+        return {"extra": self.extra.copy(), "retries": self.retries.copy(), "last_try": self.last_try.copy()}
+
+    def load_state_dict(self, state: dict, runs: int) -> None:
+        # a checkpoint of a planner without retries: every option's first rest starts now
+        self.runs = int(runs)
+        self.extra, self.retries, self.last_try = (np.asarray(state.get(k, np.zeros(0)), np.int64).copy()
+                                                    for k in ("extra", "retries", "last_try"))
+
+
 # ------------------------------------------------------------------ the set a preset picks
 #: config key -> {name: strategy class}
 STRATEGIES = {
@@ -259,6 +359,7 @@ STRATEGIES = {
     "outcomes": {c.name: c for c in (PooledOutcomes, PerStateOutcomes)},
     "unseen_states": {c.name: c for c in (StayUnseen, PredictedStates)},
     "eval_options": {c.name: c for c in (KnownOptions, TriedOptions)},
+    "weak_options": {c.name: c for c in (WriteOffWeak, RetryWeak)},
 }
 
 
@@ -268,34 +369,37 @@ def _strategy_class(key: str, name: str):
 
 @dataclass
 class PlannerStrategies:
-    """The four strategies of one planner (the defaults are the paper's)."""
+    """The five strategies of one planner (the defaults are the paper's)."""
 
     budgets: ExploreBudgets = field(default_factory=ExploreBudgets)
     outcomes: PooledOutcomes = field(default_factory=PooledOutcomes)
     unseen: StayUnseen = field(default_factory=StayUnseen)
     evaluation: KnownOptions = field(default_factory=KnownOptions)
+    weak: WriteOffWeak = field(default_factory=WriteOffWeak)
 
     @classmethod
     def named(cls, explore_scope: str = "state", outcomes: str = "pooled", unseen_states: str = "stay",
-              eval_options: str = "known", predicates=None) -> "PlannerStrategies":
+              eval_options: str = "known", weak_options: str = "write_off", predicates=None) -> "PlannerStrategies":
         """The strategies of the config names; ``predicates`` for ``unseen_states=predicted``."""
         unseen = _strategy_class("unseen_states", unseen_states)
         return cls(budgets=_strategy_class("explore_scope", explore_scope)(),
                    outcomes=_strategy_class("outcomes", outcomes)(),
                    unseen=unseen(predicates) if unseen is PredictedStates else unseen(),
-                   evaluation=_strategy_class("eval_options", eval_options)())
+                   evaluation=_strategy_class("eval_options", eval_options)(),
+                   weak=_strategy_class("weak_options", weak_options)())
 
     def names(self) -> dict:
         """The config names of these strategies (a checkpoint's planner config)."""
         return {"explore_scope": self.budgets.name, "outcomes": self.outcomes.name,
-                "unseen_states": self.unseen.name, "eval_options": self.evaluation.name}
+                "unseen_states": self.unseen.name, "eval_options": self.evaluation.name,
+                "weak_options": self.weak.name}
 
     def bind(self, num_attributes: int, joint: tuple) -> "PlannerStrategies":
         """These strategies for one planner of an abstraction (the shared budgets' location;
         strategies with caches are copied, so two planners never share one)."""
         unseen = copy.copy(self.unseen)
         unseen.reset()
-        return replace(self, budgets=self.budgets.bind(num_attributes, joint), unseen=unseen)
+        return replace(self, budgets=self.budgets.bind(num_attributes, joint), unseen=unseen, weak=self.weak.copy())
 
     def reset(self) -> None:
         """Forget every strategy's caches (a checkpoint was loaded)."""

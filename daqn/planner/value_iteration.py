@@ -103,7 +103,7 @@ class ValueIteration:
         known = tries >= self.m
         if self.m_weak > self.m:
             strong = model.eval_success_rates() >= self.weak_success  # NaN (no evaluation): weak
-            known &= strong | (tries >= self.m_weak)
+            known &= strong | (tries >= self.m_weak + self.strategies.weak.extra_tries(len(tries)))
         return known
 
     def optimism_sources(self, model: FactoredModel) -> np.ndarray:
