@@ -76,6 +76,8 @@ RECIPE_COMPONENTS = {
     "predicted_states": "agent.planner.unseen_states=stay",
     "per_state_outcomes": "agent.planner.outcomes=pooled",
     "eval_over_tried": "agent.planner.eval_options=known",  # evaluation only: training is the same
+    # later on 2026-12-22: a weak option written off at m_weak is retried after a rest
+    "weak_rests": "agent.planner.weak_options=write_off",
 }
 
 

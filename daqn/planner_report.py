@@ -33,6 +33,7 @@ def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, ma
     pair_rates = {p: r for p in range(len(m.pair_state))
                   if (r := m.pair_success_rate(p, PAIR_MIN_EVAL_RUNS)) is not None}
     weak_pairs = sorted((p for p, r in pair_rates.items() if r < 0.5), key=lambda p: pair_rates[p])
+    extra = planner.strategies.weak.extra_tries(m.num_options)
     return {
         "stats": planner.stats(),
         "states_by": {n: {str(v): c for v, c in sorted(Counter(attrs[:, i].tolist()).items())}
@@ -42,8 +43,11 @@ def planner_report(planner: RMaxPlanner, attribute_names=None, describe=None, ma
         "option_tries_past_m": int(np.maximum(tries - planner.vi.m, 0).sum()),
         "exploring": [{"state": describe(m.state_attrs[s]), "explore_runs": int(m.explore_count[s])}
                       for s in exploring[:max_listed]],
+        # successes: of every run, training ones included (a random walk's share at epsilon 1);
+        # written_off_at: the tries after which R-Max stops valuing it (m_weak, plus any retries)
         "weakest_options": [{"option": o, "diff": [list(t) for t in m.option_diff[o]],
-                             "tries": int(tries[o]), "success_rate": rates[o]} for o in weak[:max_listed]],
+                             "tries": int(tries[o]), "successes": int(m.successes[o]), "success_rate": rates[o],
+                             "written_off_at": int(planner.vi.m_weak + extra[o])} for o in weak[:max_listed]],
         "weakest_start_states": [
             {"state": describe(m.state_attrs[m.pair_state[p]]), "option": m.pair_option[p],
              "evaluation_runs": len(m.pair_eval_results[p]), "success_rate": pair_rates[p],

@@ -213,6 +213,7 @@ def test_a_written_off_weak_option_is_retried_after_a_rest_that_doubles():
     # o (state 0 -> 1) fails every run; back (1 -> 0) spends the planner's option runs elsewhere
     from daqn.planner.planner import RMaxPlanner
     from daqn.planner.strategies import RetryWeak
+    from daqn.planner_report import planner_report
 
     def planner_with(weak):
         planner = RMaxPlanner(1, 0, m=10, n_explore=0, m_weak=30, strategies=PlannerStrategies(weak=weak))
@@ -220,8 +221,8 @@ def test_a_written_off_weak_option_is_retried_after_a_rest_that_doubles():
         return planner, planner.model.add_option(((0, 0, 1),), []), planner.model.add_option(((0, 1, 0),), [])
 
     def fail(planner, o, runs):
-        for _ in range(runs):
-            planner.record(planner.choice_for([0], [], o), 0.0, [0], [], terminal=False)
+        for k in range(runs):
+            planner.record(planner.choice_for([0], [], o, evaluation=k % 2 == 0), 0.0, [0], [], terminal=False)
 
     def elsewhere(planner, back, runs):
         for _ in range(runs):
@@ -235,6 +236,8 @@ def test_a_written_off_weak_option_is_retried_after_a_rest_that_doubles():
     assert planner.q_values([0], [])[o] < vmax  # resting
     elsewhere(planner, back, 1)
     assert planner.q_values([0], [])[o] == pytest.approx(vmax)  # rested: 10 more tries
+    (row,) = planner_report(planner)["weakest_options"]
+    assert (row["option"], row["tries"], row["successes"], row["written_off_at"]) == (o, 30, 0, 40)
     fail(planner, o, 9)
     assert planner.q_values([0], [])[o] == pytest.approx(vmax)
     fail(planner, o, 1)
