@@ -287,11 +287,12 @@ class RetryWeak(WriteOffWeak):
 
     Why: written off, an option is never tried again, so its head never sees another run and its
     zero stays zero. On the original Toy MR map seeds 1 and 2 stopped at 22 and 18 rooms that way:
-    the key in room 14's dead-end corridor (0 of 300 tries) and a two-cell sector between traps
-    in room 18 (10%); at 2.0M frames the replay held no run of the first option at all
-    (docs/notes/2026-12-22-journal.md). Retried after a rest, an option's head has trained on
-    what the success replay holds, and its new runs add successes; a truly impossible option
-    costs ``tries`` runs per rest, a geometric share that shrinks.
+    the key in room 14's dead-end corridor (14 of 300 runs, all random walks; no evaluation run)
+    and a two-cell sector between traps in room 18 (12 of 300); at 2.0M frames the replay held no
+    run of the first option at all. Continued from there with retries, seed 1's key option passed
+    6 of its next 10 evaluation runs and the seed found all 24 rooms at 2.315M
+    (docs/notes/2026-12-22-journal.md). A truly impossible option costs ``tries`` runs per rest,
+    a share that halves with each retry.
 
     Args:
         rest: option runs (of any option) between the last try and the first retry.
