@@ -289,8 +289,8 @@ class RetryWeak(WriteOffWeak):
     zero stays zero. On the original Toy MR map seeds 1 and 2 stopped at 22 and 18 rooms that way:
     the key in room 14's dead-end corridor (14 of 300 runs, all random walks; no evaluation run)
     and a two-cell sector between traps in room 18 (12 of 300); at 2.0M frames the replay held no
-    run of the first option at all. Continued from there with retries, seed 1's key option passed
-    6 of its next 10 evaluation runs and the seed found all 24 rooms at 2.315M
+    run of the first option at all. Continued from there with retries, seed 1's key option won 6
+    of its last 10 evaluation runs within 58 tries and the seed found all 24 rooms at 2.315M
     (docs/notes/2026-12-22-journal.md). A truly impossible option costs ``tries`` runs per rest,
     a share that halves with each retry.
 
