@@ -287,7 +287,7 @@ class RetryWeak(WriteOffWeak):
 
     Why: written off, an option is never tried again, so its head never sees another run and its
     zero stays zero. On the original Toy MR map seeds 1 and 2 stopped at 22 and 18 rooms that way:
-    the key in room 14's dead-end corridor (14 of 300 runs, all random walks; no evaluation run)
+    the key in room 14's dead-end corridor (14 of 300 runs, all random walks; 0 of its last 10 evaluation runs)
     and a two-cell sector between traps in room 18 (12 of 300); at 2.0M frames the replay held no
     run of the first option at all. Continued from there with retries, seed 1's key option won 6
     of its last 10 evaluation runs within 58 tries and the seed found all 24 rooms at 2.315M
