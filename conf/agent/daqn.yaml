@@ -18,7 +18,8 @@ planner:
   explore_scope: local  # states an explore run cannot tell apart share their explore runs
   # on Toy MR the planner walks predicted states (a known option's outcome in a key configuration
   # not walked yet) with each state's own outcome statistics: the oracle L0 finds the 24 rooms in
-  # 0.80M-1.16M frames against 1.22M-2.05M (docs/results.md, "The tail is L1's")
+  # 0.80M-1.16M frames against 1.22M-2.05M (docs/results.md,
+  # "The planner of `agent=daqn`, measured with perfect skills")
   unseen_states: "${per_env:${env.name}, {toy_mr: predicted}, stay}"
   outcomes: "${per_env:${env.name}, {toy_mr: per_state}, pooled}"
   # evaluation runs plan over every option tried, as the original implementation evaluates, not

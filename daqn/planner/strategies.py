@@ -1,8 +1,9 @@
 """The planner's research variants as strategy objects; a preset picks each one by name.
 
 The paper answers five questions one way; on Toy MR the project's recipe (``agent=daqn``)
-answers them another (docs/results.md, "The tail is L1's"). Each answer is one class here,
-so the planner and value iteration call a strategy instead of testing a switch:
+answers them another (docs/results.md, "The planner of `agent=daqn`, measured with perfect
+skills"). Each answer is one class here, so the planner and value iteration call a strategy
+instead of testing a switch:
 
 =================  ===========================  ====================================================
 config key         paper (``agent=daqn_paper``)  other
