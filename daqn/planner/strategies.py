@@ -333,7 +333,7 @@ class RetryWeak(WriteOffWeak):
             return
         extra = self.extra_tries(model.num_options)
         tries = model.tries.view()[: len(extra)].astype(np.int64)
-        weak = ~(model.eval_success_rates() >= vi.weak_success)  # NaN (no evaluation): weak
+        weak = vi.weak_options(model)
         rested = planner.option_runs - self.last_try >= self.rest * 2 ** self.retries
         retry = weak & (tries >= vi.m_weak + extra) & rested
         if retry.any():

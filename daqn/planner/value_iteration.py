@@ -102,9 +102,13 @@ class ValueIteration:
             return tries >= self.eval_min_tries
         known = tries >= self.m
         if self.m_weak > self.m:
-            strong = model.eval_success_rates() >= self.weak_success  # NaN (no evaluation): weak
-            known &= strong | (tries >= self.m_weak + self.strategies.weak.extra_tries(len(tries)))
+            spent = tries >= self.m_weak + self.strategies.weak.extra_tries(len(tries))
+            known &= ~self.weak_options(model) | spent
         return known
+
+    def weak_options(self, model: FactoredModel) -> np.ndarray:
+        """bool [O]: the option's evaluation runs succeed below ``weak_success``, or it has none."""
+        return ~(model.eval_success_rates() >= self.weak_success)
 
     def optimism_sources(self, model: FactoredModel) -> np.ndarray:
         """bool [S]: what R-Max is drawn to: the state's explore run is still available, or an
