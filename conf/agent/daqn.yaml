@@ -1,9 +1,10 @@
 # DAQN, the project's recipe: the paper's planner with shared explore budgets and weak-option
 # retries, an L0 whose heads learn from relabelled and successful runs and start from their
 # sibling's weights, the L0 constants that made the grid worlds' heads learn
-# (benchmarks/l0_target.py), and sizes per domain. The five components are the best recipe
-# measured (docs/results.md: Four Rooms 1.0 at 100k on 3/3 seeds, Toy MR 24 rooms); the
-# ablation there (`python -m benchmarks.sample_efficiency ablation`) weighs each of them.
+# (benchmarks/l0_target.py), an L0 that does not loop on the grid worlds, and sizes per domain.
+# Together they are the best recipe measured (docs/results.md: Four Rooms 1.0 at 100k on 3/3
+# seeds, Toy MR 24 rooms); the ablation there (`python -m benchmarks.sample_efficiency ablation`)
+# leaves out each of them.
 # Settings that differ between domains are looked up by env.name, not by a file's name (a user's
 # own env YAML with `name: toy_mr` gets Toy MR's): ${per_env:NAME, {env: value, ...}, otherwise}.
 # `agent=daqn_paper` runs the paper's constants.
