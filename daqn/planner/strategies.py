@@ -331,11 +331,10 @@ class RetryWeak(WriteOffWeak):
         vi, model = planner.vi, planner.model
         if vi.m_weak <= vi.m or model.num_options == 0:
             return
-        extra = self.extra_tries(model.num_options)
-        tries = model.tries.view()[: len(extra)].astype(np.int64)
-        weak = vi.weak_options(model)
+        tries = model.tries.view()[: model.num_options].astype(np.int64)
+        spent = vi.weak_tries_spent(tries)
         rested = planner.option_runs - self.last_try >= self.rest * 2 ** self.retries
-        retry = weak & (tries >= vi.m_weak + extra) & rested
+        retry = vi.weak_options(model) & spent & rested
         if retry.any():
             self.extra[retry] = tries[retry] - vi.m_weak + self.tries  # `tries` more from now
             self.retries[retry] += 1

@@ -102,9 +102,12 @@ class ValueIteration:
             return tries >= self.eval_min_tries
         known = tries >= self.m
         if self.m_weak > self.m:
-            spent = tries >= self.m_weak + self.strategies.weak.extra_tries(len(tries))
-            known &= ~self.weak_options(model) | spent
+            known &= ~self.weak_options(model) | self.weak_tries_spent(tries)
         return known
+
+    def weak_tries_spent(self, tries: np.ndarray) -> np.ndarray:
+        """bool [O]: the option has had the tries a weak option gets (m_weak and any retries)."""
+        return tries >= self.m_weak + self.strategies.weak.extra_tries(len(tries))
 
     def weak_options(self, model: FactoredModel) -> np.ndarray:
         """bool [O]: the option's evaluation runs succeed below ``weak_success``, or it has none."""
