@@ -18,8 +18,13 @@ Run (the original maps from the authors' repository, see docs/results.md)::
     python -m benchmarks.l1_testbed --map path/to/full_mr_map.txt --sectors path/to/full_mr_map_abs.txt \\
         --seeds 0,1 planner.n_explore=50
 
-Prints one JSON line per seed: frames to each number of rooms, to all of them, explore runs,
-renewals, predicted states, episodes, frames/s. ``--eval-every 250000`` also evaluates the planner
+``--skill-epsilon 0.1`` gives the oracle's training option runs a random action one step in ten,
+a stand-in for a learned L0 (longer runs, failures, deaths): on seed 0 the preset then needs
+2.13M frames for the 24 rooms instead of 1.13M, with 21 rooms at 524k and 22 at 1.40M, the
+stall the learned L0 shows (docs/results.md).
+
+Prints one JSON line per seed: frames to each number of rooms, to all of them, the rooms never
+reached, explore runs and their frames, renewals, predicted states, episodes, frames/s. ``--eval-every 250000`` also evaluates the planner
 with the oracle's skills as daqn-train's ``eval=original`` does (12,500 steps at L0 epsilon
 0.001, episodes cut at 4,500 steps) and runs on to ``--frames``: the evaluation reward at each
 check, the first check at 0.95 or more and the lowest after it.
@@ -97,11 +102,12 @@ def project(projection, info) -> tuple[np.ndarray, np.ndarray]:
 
 def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), preset: str = "daqn",
         eval_every: int = 0, eval_frames: int = EVAL_FRAMES, eval_epsilon: float = EVAL_EPSILON,
-        eval_from: int = 0) -> dict:
+        eval_from: int = 0, skill_epsilon: float = 0.0) -> dict:
     """One seed until every room is found or ``frames`` env steps; the result as a dict. With
     ``eval_every``, an evaluation every ``eval_every`` steps (``eval=original``'s protocol by
     default; the first at ``eval_from`` when given), and the run goes on to ``frames`` after the
-    last room."""
+    last room. ``skill_epsilon``: the chance of a random action in a training option run, a
+    stand-in for a learned L0's imperfect skills (longer runs, failures, deaths)."""
     files = {k: v for k, v in (("map_file", map_file), ("sector_file", sector_file)) if v}
     env = make_env("toy_mr", seed=seed, lives=1, max_steps=MAX_STEPS, step_cap=STEP_CAP, **files)
     if eval_every:
@@ -113,7 +119,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
         key, value = item.split("=", 1)
         OmegaConf.update(cfg, key, yaml.safe_load(value), merge=True)
     planner = make_planner(env.abstraction, cfg.planner, head_capacity=10**6, seed=seed, projection=env.projection)
-    oracle, gym_env, projection = OracleL0(env, seed=seed), gym_envs_of(env)[0], env.projection
+    oracle, gym_env, projection = OracleL0(env, seed=seed, epsilon=skill_epsilon), gym_envs_of(env)[0], env.projection
     num_rooms = len(gym_env.grid_map.rooms)
     rng = np.random.default_rng(seed)
 
@@ -121,6 +127,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
     state, preds = project(projection, info)
     planner.observe_state(state, preds)
     rooms, first, t, episodes, episode_steps, episode_start = {int(state[0])}, {1: 0}, 0, 0, 0, True
+    explore_frames = 0
     t0 = time.perf_counter()
 
     def new_room(state, steps: int) -> None:
@@ -141,6 +148,7 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
         steps, ret, state, preds, terminated, ended = play_option(
             gym_env, projection, oracle, rng, choice, episode_steps, MAX_STEPS, on_state=new_room)
         t, episode_steps = t + steps, episode_steps + steps
+        explore_frames += steps if choice.option == EXPLORE else 0
         planner.record(choice, ret, state, preds, terminated)
         if ended:
             _, info = gym_env.reset()
@@ -152,11 +160,12 @@ def run(seed: int, frames: int, map_file=None, sector_file=None, overrides=(), p
         eval_env.close()
     env.close()
     high = [f for f, r in evals.items() if r >= 0.95]
-    return {"seed": seed, "overrides": list(overrides), "frames": t, "rooms": len(rooms),
+    return {"seed": seed, "overrides": list(overrides), "skill_epsilon": skill_epsilon, "frames": t, "rooms": len(rooms),
             "all_rooms_at": first.get(num_rooms), "frames_to_rooms": first,
+            "rooms_missing": [list(gym_env.rooms[r]) for r in range(num_rooms) if r not in rooms],
             "states": planner.model.num_states, "explore_runs": int(planner.model.explore_count.view().sum()),
             "explore_rounds": planner.explore_rounds, "predicted_states": planner.predicted_states,
-            "episodes": episodes,
+            "episodes": episodes, "explore_frames": explore_frames,
             **({"evals": evals, "first_eval_0.95_at": high[0] if high else None,
                 "lowest_eval_after": min((r for f, r in evals.items() if high and f > high[0]), default=None)}
                if eval_every else {}),
@@ -176,10 +185,13 @@ def main(argv=None) -> None:
                              "and run on to --frames")
     parser.add_argument("--eval-frames", type=float, default=EVAL_FRAMES, help="steps per evaluation")
     parser.add_argument("--eval-from", type=float, default=0, help="frame of the first evaluation")
+    parser.add_argument("--skill-epsilon", type=float, default=0.0,
+                        help="chance of a random action in training option runs (a learned L0's imperfection)")
     args = parser.parse_args(argv)
     for seed in (int(s) for s in args.seeds.split(",")):
         print(json.dumps(run(seed, int(args.frames), args.map, args.sectors, args.overrides, args.preset,
-                             int(args.eval_every), int(args.eval_frames), eval_from=int(args.eval_from))), flush=True)
+                             int(args.eval_every), int(args.eval_frames), eval_from=int(args.eval_from),
+                             skill_epsilon=args.skill_epsilon)), flush=True)
 
 
 if __name__ == "__main__":

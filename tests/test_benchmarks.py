@@ -202,6 +202,11 @@ def test_l1_testbed_runs_the_preset_planner_deterministically():
     b = run(0, 3000, overrides=["planner.n_explore=5"])
     assert {k: v for k, v in b.items() if k != "fps"} == {k: v for k, v in a.items() if k != "fps"}
     assert run(0, 3000)["explore_runs"] != a["explore_runs"]  # the override reached the planner
+    assert 0 < a["explore_frames"] <= a["frames"] and len(a["rooms_missing"]) > 0
+    assert [int(r) for r in a["frames_to_rooms"]] == list(range(1, a["rooms"] + 1))
+    # noisy skills: the oracle's random actions change the option runs, so the explore runs too
+    noisy = run(0, 3000, overrides=["planner.n_explore=5"], skill_epsilon=0.5)
+    assert noisy["skill_epsilon"] == 0.5 and noisy["explore_frames"] != a["explore_frames"]
     # evaluations (own env, own RNG, the planner restored after each) leave the run as it was
     c = run(0, 3000, overrides=["planner.n_explore=5"], eval_every=1000, eval_frames=300)
     assert list(c["evals"]) == [1000, 2000, 3000] and all(0.0 <= r <= 1.0 for r in c["evals"].values())
