@@ -16,6 +16,8 @@ Experiments (seeds 0..2 by default; each is one Hydra multirun under ``--root``)
   (``agent.acting=epsilon_greedy``: a greedy head may loop on a wall bump or between two cells).
 * ``ablation``: the components of ``agent=daqn`` on the original map, 2M frames: the full recipe and
   the recipe minus each component (``--seeds 0,1``).
+* ``candidates``: the other way round, the recipe plus each change proposed for it, same map
+  and budget.
 
 Toy MR experiments evaluate under ``eval=original`` (the original code's protocol, as its log
 was read), Four Rooms under ``eval=quick``. After the runs, ``daqn-plot`` draws evaluation
@@ -81,6 +83,15 @@ RECIPE_COMPONENTS = {
 }
 
 
+#: changes proposed for ``agent=daqn``, measured as the recipe plus each one on the ablation's map and
+#: budget before it may go into the preset: name -> the override that adds it
+RECIPE_CANDIDATES = {
+    # the noisy-skills testbed (benchmarks/l1_testbed.py --skill-epsilon 0.1, seed 0): all 24 rooms
+    # at 1.55M frames instead of 2.13M; a nearer R-Max target is walked less far by a failing L0
+    "l1_gamma_0_95": "agent.planner.gamma=0.95",
+}
+
+
 def ablation_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
     """The full recipe (``agent=daqn``) and the recipe minus each of :data:`RECIPE_COMPONENTS`."""
     def agent(label, parts):
@@ -88,6 +99,13 @@ def ablation_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
 
     return (agent("daqn_full", ()),
             *(agent(f"daqn_no_{name}", (off,)) for name, off in RECIPE_COMPONENTS.items()))
+
+
+def candidate_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``agent=daqn`` plus each of :data:`RECIPE_CANDIDATES` (the recipe itself is the ablation's
+    ``daqn_full`` and the ``toy_mr_original`` experiment's ``daqn``)."""
+    return tuple((f"daqn_{name}", ("agent=daqn", f"agent.name=daqn_{name}", on))
+                 for name, on in RECIPE_CANDIDATES.items())
 
 
 @dataclass
@@ -134,6 +152,9 @@ def experiments() -> dict[str, Experiment]:
         "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,
                                "which components earn their place: rooms and evaluation at 1M and 2M, 2 seeds each",
                                protocol="original"),
+        "candidates": Experiment("candidates", ("env=toy_mr", "env.lives=1", *original), candidate_agents(),
+                                 2_000_000, "a change earns its place in agent=daqn: more rooms or evaluation "
+                                 "at 1M and 2M than the recipe's own runs, 2 seeds", protocol="original"),
     }
 
 

@@ -9,7 +9,7 @@ import torch
 
 from benchmarks import run as suite
 from benchmarks.loop_fps import measure_loop_fps
-from benchmarks.sample_efficiency import RECIPE_COMPONENTS, commands, experiments, main as se_main, summarise_run
+from benchmarks.sample_efficiency import RECIPE_CANDIDATES, RECIPE_COMPONENTS, commands, experiments, main as se_main, summarise_run
 from benchmarks.scaling import measure_memory, measure_num_envs_fps, rss_bytes
 
 # 600 frames: past the 500-step option cap, so the option replay holds finished options
@@ -98,6 +98,11 @@ def test_sample_efficiency_commands_carry_the_overrides():
     assert ablation.pop("agent.name=daqn_full") == set()  # agent=daqn itself
     assert len(ablation) == len(RECIPE_COMPONENTS) and all(len(parts) == 1 for parts in ablation.values())
     assert {next(iter(p)) for p in ablation.values()} == set(RECIPE_COMPONENTS.values())
+    # the candidates: the recipe plus each proposed change once, on the ablation's map and budget
+    candidates = commands(exp["candidates"], "0,1", Path("/tmp/se"))
+    assert [c[c.index("agent=daqn") + 2] for c in candidates] == list(RECIPE_CANDIDATES.values())
+    assert (exp["candidates"].env_overrides, exp["candidates"].frames) == (exp["ablation"].env_overrides,
+                                                                           exp["ablation"].frames)
     # leaving a component out restores the paper's setting: the schema's default (agent=daqn_paper's)
     import yaml
     from omegaconf import OmegaConf
