@@ -86,8 +86,9 @@ RECIPE_COMPONENTS = {
 #: changes proposed for ``agent=daqn``, measured as the recipe plus each one on the ablation's map and
 #: budget before it may go into the preset: name -> the override that adds it
 RECIPE_CANDIDATES = {
-    # the noisy-skills testbed (benchmarks/l1_testbed.py --skill-epsilon 0.1, seed 0): all 24 rooms
-    # at 1.55M frames instead of 2.13M; a nearer R-Max target is walked less far by a failing L0
+    # proposed by the noisy-skills testbed (l1_testbed.py --skill-epsilon 0.1, seed 0: all 24 rooms
+    # at 1.55M frames instead of 2.13M); measured 2026-12-25 and not kept: the testbed's 24 rooms on
+    # 1 of 3 seeds against 2 of 3, the learned L0's 22 / 21 rooms at 2M (docs/results.md, Candidates)
     "l1_gamma_0_95": "agent.planner.gamma=0.95",
 }
 
