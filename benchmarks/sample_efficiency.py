@@ -93,20 +93,21 @@ RECIPE_CANDIDATES = {
 }
 
 
+def recipe_variant(label: str, *overrides: str) -> tuple[str, tuple[str, ...]]:
+    """``agent=daqn`` with ``overrides``, logged under ``label`` so its runs keep their own directory."""
+    return label, ("agent=daqn", f"agent.name={label}", *overrides)
+
+
 def ablation_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
     """The full recipe (``agent=daqn``) and the recipe minus each of :data:`RECIPE_COMPONENTS`."""
-    def agent(label, parts):
-        return label, ("agent=daqn", f"agent.name={label}", *parts)
-
-    return (agent("daqn_full", ()),
-            *(agent(f"daqn_no_{name}", (off,)) for name, off in RECIPE_COMPONENTS.items()))
+    return (recipe_variant("daqn_full"),
+            *(recipe_variant(f"daqn_no_{name}", off) for name, off in RECIPE_COMPONENTS.items()))
 
 
 def candidate_agents() -> tuple[tuple[str, tuple[str, ...]], ...]:
     """``agent=daqn`` plus each of :data:`RECIPE_CANDIDATES` (the recipe itself is the ablation's
     ``daqn_full`` and the ``toy_mr_original`` experiment's ``daqn``)."""
-    return tuple((f"daqn_{name}", ("agent=daqn", f"agent.name=daqn_{name}", on))
-                 for name, on in RECIPE_CANDIDATES.items())
+    return tuple(recipe_variant(f"daqn_{name}", on) for name, on in RECIPE_CANDIDATES.items())
 
 
 @dataclass
@@ -125,6 +126,7 @@ class Experiment:
 def experiments() -> dict[str, Experiment]:
     original = (f"env.map_file={ORIGINAL_MAPS / 'full_mr_map.txt'}",
                 f"env.sector_file={ORIGINAL_MAPS / 'full_mr_map_abs.txt'}")
+    recipe_env, recipe_frames = ("env=toy_mr", "env.lives=1", *original), 2_000_000
     return {
         "four_rooms": Experiment("four_rooms", ("env=four_rooms",),
                                  tuple(a for a in TOY_MR_AGENTS if "oracle" not in a[0]), 500_000,
@@ -146,15 +148,15 @@ def experiments() -> dict[str, Experiment]:
         "four_rooms_steady": Experiment("four_rooms_steady",
                                         ("env=four_rooms", f"env.map_file={ORIGINAL_MAPS / 'four_rooms.txt'}"),
                                         (("daqn", ("agent=daqn",)),
-                                         ("daqn_repeats", ("agent=daqn", "agent.name=daqn_repeats",
-                                                           "agent.acting=epsilon_greedy"))), 500_000,
+                                         recipe_variant("daqn_repeats", "agent.acting=epsilon_greedy")), 500_000,
                                         "no evaluation below 0.9 after the first >= 0.95 (eval epsilon 0.001)",
                                         extra=("eval.epsilon=0.001",)),
-        "ablation": Experiment("ablation", ("env=toy_mr", "env.lives=1", *original), ablation_agents(), 2_000_000,
+        # the recipe's two experiments share map, budget and protocol, so their cells compare
+        "ablation": Experiment("ablation", recipe_env, ablation_agents(), recipe_frames,
                                "which components earn their place: rooms and evaluation at 1M and 2M, 2 seeds each",
                                protocol="original"),
-        "candidates": Experiment("candidates", ("env=toy_mr", "env.lives=1", *original), candidate_agents(),
-                                 2_000_000, "a change earns its place in agent=daqn: more rooms or evaluation "
+        "candidates": Experiment("candidates", recipe_env, candidate_agents(), recipe_frames,
+                                 "a change earns its place in agent=daqn: more rooms or evaluation "
                                  "at 1M and 2M than the recipe's own runs, 2 seeds", protocol="original"),
     }
 
