@@ -78,6 +78,10 @@ class PlannerConfig:
     # an option still weak after m_weak tries: "write_off" (known with what its runs showed, for
     # good) or "retry" (more tries after a rest, daqn/planner/strategies.py)
     weak_options: str = "write_off"
+    # an option's change of a counter attribute (keys held): "absolute" values (the paper: "open
+    # the door holding exactly one key") or "counted" amounts ("spend one key", holding one or
+    # more; daqn/planner/diffs.py)
+    option_diffs: str = "absolute"
     # attributes that are one attribute of the paper in option differences ("location")
     joint_attributes: List[str] = field(default_factory=lambda: ["room", "sector"])
 

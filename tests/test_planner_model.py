@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from daqn.planner import FactoredModel, ValueIteration, apply_diff, diff_applies, diff_between
+from daqn.planner.diffs import AbsoluteDiffs, CountedDiffs
 from daqn.planner.model import UNDISCOVERED
 from daqn.planner.strategies import PerStateOutcomes, PlannerStrategies, PooledOutcomes, TriedOptions
 
@@ -34,8 +35,8 @@ def test_joint_attributes_enter_the_diff_together():
     assert m.applicable_options(with_key) == [o]
 
 
-def random_model(rng, n_states=40, n_opts=15, n_attr=3, n_pred=1, runs=300):
-    m = FactoredModel(n_attr, n_pred)
+def random_model(rng, n_states=40, n_opts=15, n_attr=3, n_pred=1, runs=300, diffs=None):
+    m = FactoredModel(n_attr, n_pred, diffs=diffs)
     for _ in range(n_states):
         m.add_state(rng.integers(0, 3, n_attr), rng.integers(0, 2, n_pred).astype(bool))
     for _ in range(n_opts):
@@ -50,21 +51,22 @@ def random_model(rng, n_states=40, n_opts=15, n_attr=3, n_pred=1, runs=300):
     return m
 
 
-def test_applicability_is_incremental_and_matches_brute_force():
+@pytest.mark.parametrize("diffs", [AbsoluteDiffs(), CountedDiffs((1,))], ids=["absolute", "counted"])
+def test_applicability_is_incremental_and_matches_brute_force(diffs):
     rng = np.random.default_rng(0)
-    m = random_model(rng)
+    m = random_model(rng, diffs=diffs)
     got = {(s, o) for s, o in zip(m.pair_state, m.pair_option)}
     want = {(s, o) for s in range(m.num_states) for o in range(m.num_options)
-            if m.state_preds[s] == m.option_preds[o] and diff_applies(m.state_attrs[s], m.option_diff[o])}
+            if m.state_preds[s] == m.option_preds[o] and diffs.applies(m.state_attrs[s], m.option_diff[o])}
     assert got == want and len(got) == len(m.pair_state)
     # every (pair, outcome) entry exists once and points where it should
     for p, out, nxt in zip(m.entry_pair, m.entry_outcome, m.entry_next):
         s, d = m.pair_state[p], m.outcome_diff[out]
         assert m.outcome_option[out] == m.pair_option[p]
-        if not diff_applies(m.state_attrs[s], d):
+        if not diffs.applies(m.state_attrs[s], d):
             assert nxt == s
         else:
-            target = apply_diff(m.state_attrs[s], d)
+            target = diffs.apply(m.state_attrs[s], d)
             assert nxt == m.state_index.get(target, UNDISCOVERED)
     n_entries = sum(len(m.option_outcomes[m.pair_option[p]]) for p in range(len(m.pair_state)))
     assert len(m.entry_pair) == n_entries
@@ -269,10 +271,12 @@ def test_a_written_off_weak_option_is_retried_after_a_rest_that_doubles():
         RetryWeak(rest=0)
 
 
-def test_checkpoint_roundtrip_keeps_structure_and_counts():
+@pytest.mark.parametrize("diffs", [AbsoluteDiffs(), CountedDiffs((1,))], ids=["absolute", "counted"])
+def test_checkpoint_roundtrip_keeps_structure_and_counts(diffs):
     rng = np.random.default_rng(2)
-    m = random_model(rng, runs=100)
-    m2 = FactoredModel.from_state_dict(m.state_dict())
+    m = random_model(rng, runs=100, diffs=diffs)
+    m2 = FactoredModel.from_state_dict(m.state_dict(), diffs)
+    assert m2.pair_state == m.pair_state and m2.entry_next == m.entry_next
     vi = ValueIteration(gamma=0.9, m=5, tol=1e-9, max_iters=3000)
     np.testing.assert_allclose(vi.solve(m2, None)[0], ValueIteration(gamma=0.9, m=5, tol=1e-9,
                                                                       max_iters=3000).solve(m, None)[0])
@@ -426,7 +430,8 @@ def test_the_presets_planner_strategies_follow_the_env_name():
     assert strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known", "write_off")
 
 
-@pytest.mark.parametrize("key", ["explore_scope", "outcomes", "unseen_states", "eval_options", "weak_options"])
+@pytest.mark.parametrize("key", ["explore_scope", "outcomes", "unseen_states", "eval_options", "weak_options",
+                                 "option_diffs"])
 def test_every_strategy_name_comes_back_from_a_checkpoint(key):
     from daqn.planner.planner import RMaxPlanner
     from daqn.planner.strategies import STRATEGIES

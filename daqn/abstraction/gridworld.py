@@ -81,7 +81,7 @@ class GridWorldProjection(Projection):
         attrs = [Attribute("room", num_rooms)]
         if self.use_sectors:
             attrs.append(Attribute("sector", max_sectors))
-        attrs.append(Attribute("keys_held", len(keys) + 1))
+        attrs.append(Attribute("keys_held", len(keys) + 1, counter=True))
         attrs += [Attribute(f"key_{i}", 2) for i in range(len(keys))]
         attrs += [Attribute(f"door_{j}", 2) for j in range(len(doors))]
         preds = [f"near_key_{i}" for i in range(len(keys))]

@@ -88,7 +88,7 @@ class MontezumaProjection(Projection):
     """
 
     def __init__(self):
-        attrs = [Attribute("room", MR_NUM_ROOMS), Attribute("sector", GRID * GRID), Attribute("keys_held", 5)]
+        attrs = [Attribute("room", MR_NUM_ROOMS), Attribute("sector", GRID * GRID), Attribute("keys_held", 5, counter=True)]
         attrs += [Attribute(name, 2) for name, *_ in MR_KEYS]
         attrs += [Attribute(name, 2) for name, *_ in MR_DOORS]
         preds = [f"near_uncollected_{n}" for n, *_ in MR_KEYS]

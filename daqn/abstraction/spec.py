@@ -63,10 +63,14 @@ class Attribute:
     Args:
         name: attribute name, unique within a spec (e.g. ``"room"``).
         size: number of values in the domain (>= 1).
+        counter: the value is an amount (keys held): a planner with ``option_diffs=counted``
+            reads an option's change of it as "spend one", not "go from 1 to 0"
+            (:mod:`daqn.planner.diffs`).
     """
 
     name: str
     size: int
+    counter: bool = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -133,6 +137,11 @@ class AbstractionSpec:
     @property
     def attribute_objects(self) -> tuple:
         return self._attrs
+
+    @property
+    def counters(self) -> list:
+        """Indices of the counter attributes (``Attribute.counter``)."""
+        return [i for i, a in enumerate(self._attrs) if a.counter]
 
     @property
     def sizes(self) -> list:

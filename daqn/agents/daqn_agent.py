@@ -190,10 +190,10 @@ def make_planner(spec, planner, head_capacity: int, seed: int, projection=None) 
         rmax=planner.rmax, gamma=planner.gamma, vi_tol=planner.vi_tol,
         eval_fraction=planner.eval_fraction, success_window=planner.success_window,
         min_epsilon=planner.min_epsilon, head_capacity=head_capacity, seed=seed,
-        joint_attributes=[joint_group(spec, planner.joint_attributes)],
+        joint_attributes=[joint_group(spec, planner.joint_attributes)], counted_attributes=spec.counters,
         m_weak=planner.m_weak, weak_success=planner.weak_success,
         strategies=PlannerStrategies.named(planner.explore_scope, planner.outcomes, planner.unseen_states,
-                                           planner.eval_options, planner.weak_options,
+                                           planner.eval_options, planner.weak_options, planner.option_diffs,
                                            predicates=None if projection is None else projection.predicates),
     )
 

@@ -27,6 +27,7 @@ from collections import deque
 import numpy as np
 
 from daqn.abstraction.spec import Diff, apply_diff, diff_applies, diff_between  # noqa: F401 (re-exported)
+from daqn.planner.diffs import AbsoluteDiffs
 
 UNDISCOVERED = -1  # next-state index of an outcome that leads to a state not yet seen
 
@@ -72,9 +73,12 @@ class FactoredModel:
         num_attributes: N, the length of an abstract state.
         num_predicates: M, the number of boolean predicates.
         success_window: number of recent evaluation runs kept per option for its success rate.
+        diffs: how a difference applies to a state (:mod:`daqn.planner.diffs`; the paper's
+            ``AbsoluteDiffs`` by default). Options and outcomes are keyed by its canonical form.
     """
 
-    def __init__(self, num_attributes: int, num_predicates: int, success_window: int = 10):
+    def __init__(self, num_attributes: int, num_predicates: int, success_window: int = 10,
+                 diffs: AbsoluteDiffs | None = None):
         if num_attributes < 1 or num_predicates < 0:
             raise ValueError(
                 f"FactoredModel: need num_attributes >= 1 and num_predicates >= 0, "
@@ -83,6 +87,7 @@ class FactoredModel:
         self.num_attributes = int(num_attributes)
         self.num_predicates = int(num_predicates)
         self.success_window = int(success_window)
+        self.diffs = AbsoluteDiffs() if diffs is None else diffs
         # states
         self.state_index: dict[tuple, int] = {}
         self.state_attrs: list[tuple] = []
@@ -181,7 +186,7 @@ class FactoredModel:
             self.entry_next[e] = idx
         if self.num_options:
             match = (self._opt_preds_np == self._preds_np[idx]).all(1)
-            match &= ((self._opt_from == self._attrs_np[idx]) | ~self._opt_mask).all(1)
+            match &= self.diffs.fits(self._attrs_np[idx], self._opt_from, self._opt_mask)
             for o in np.flatnonzero(match):
                 self._add_pair(idx, int(o))
         self.structure_version += 1
@@ -189,11 +194,11 @@ class FactoredModel:
 
     # ----------------------------------------------------------------- options
     def find_option(self, diff: Diff, preds) -> int | None:
-        return self.option_index.get((tuple(diff), tuple(bool(v) for v in preds)))
+        return self.option_index.get((self.diffs.canonical(tuple(diff)), tuple(bool(v) for v in preds)))
 
     def add_option(self, diff: Diff, preds) -> int:
         """Index of option ``(diff, preds)``, adding it (and its applicability column)."""
-        diff = tuple(tuple(int(x) for x in t) for t in diff)
+        diff = self.diffs.canonical(tuple(tuple(int(x) for x in t) for t in diff))
         if not diff:
             raise ValueError("FactoredModel.add_option: an option needs a non-empty difference")
         for i, _, _ in diff:
@@ -226,7 +231,7 @@ class FactoredModel:
         self.option_outcomes.append({})
         if self.num_states:
             match = (self._preds_np == np.asarray(pkey, bool)).all(1)
-            match &= ((self._attrs_np == frm) | ~mask).all(1)
+            match &= self.diffs.fits(self._attrs_np, frm, mask)
             for s in np.flatnonzero(match):
                 self._add_pair(int(s), o)
         self.structure_version += 1
@@ -243,7 +248,7 @@ class FactoredModel:
         raise KeyError(f"FactoredModel.pair_of: option {option} does not apply at state {state_idx}")
 
     def goal_of(self, state_idx: int, option: int) -> tuple:
-        return apply_diff(self.state_attrs[state_idx], self.option_diff[option])
+        return self.diffs.apply(self.state_attrs[state_idx], self.option_diff[option])
 
     def option_goals(self, state_idx: int) -> tuple[list[int], list[int]]:
         """The options that apply at a state, in increasing order, and the index of each one's
@@ -261,9 +266,9 @@ class FactoredModel:
     # ---------------------------------------------------------------- outcomes
     def _next_index(self, state_idx: int, diff: Diff, entry: int) -> int:
         attrs = self.state_attrs[state_idx]
-        if not diff_applies(attrs, diff):
+        if not self.diffs.applies(attrs, diff):
             return state_idx  # an outcome that does not apply here counts as no change
-        target = apply_diff(attrs, diff)
+        target = self.diffs.apply(attrs, diff)
         idx = self.state_index.get(target)
         if idx is None:
             self._pending.setdefault(target, []).append(entry)
@@ -311,7 +316,7 @@ class FactoredModel:
         and an evaluation run in the pair's window)."""
         if not 0 <= option < self.num_options:
             raise IndexError(f"FactoredModel.record_outcome: no option {option} ({self.num_options} known)")
-        diff = tuple(tuple(int(x) for x in t) for t in diff)
+        diff = self.diffs.canonical(tuple(tuple(int(x) for x in t) for t in diff))
         out = self._ensure_outcome(option, diff)
         self.outcome_count[out] += 1
         self.outcome_terminal[out] += int(bool(terminal))
@@ -406,8 +411,9 @@ class FactoredModel:
         }
 
     @classmethod
-    def from_state_dict(cls, sd: dict) -> "FactoredModel":
-        m = cls(sd["num_attributes"], sd["num_predicates"], sd["success_window"])
+    def from_state_dict(cls, sd: dict, diffs: AbsoluteDiffs | None = None) -> "FactoredModel":
+        """The model of :meth:`state_dict`; ``diffs`` as the planner that wrote it had."""
+        m = cls(sd["num_attributes"], sd["num_predicates"], sd["success_window"], diffs)
         for attrs, preds in sd["states"]:
             m.add_state(attrs, preds)
         m.explore_count = GrowArray(np.int64, sd["explore_count"])

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqn.planner.model import FactoredModel, apply_diff, diff_between
+from daqn.planner.model import FactoredModel, diff_between
 from daqn.planner.strategies import STRATEGIES, PlannerStrategies
 from daqn.planner.value_iteration import ValueIteration
 
@@ -81,6 +81,8 @@ class RMaxPlanner:
         seed: seed of the tie-breaking / evaluation-run RNG.
         joint_attributes: groups of attribute indices that form one attribute of the paper in
             option differences (room and sector: its "location"); see ``diff_between``.
+        counted_attributes: indices of the counter attributes (keys held), whose changes are
+            amounts under ``option_diffs=counted`` (:mod:`daqn.planner.diffs`).
         m_weak: tries an option with a recent evaluation success rate below ``weak_success``
             keeps its R-Max value (``None`` = m, the paper; see :class:`ValueIteration`).
         weak_success: the success rate below which an option is weak.
@@ -94,6 +96,7 @@ class RMaxPlanner:
                  rmax: float = 1.0, gamma: float = 0.99, vi_tol: float = 1e-4, vi_max_iters: int = 1000,
                  eval_fraction: float = 0.1, success_window: int = 10, min_epsilon: float = 0.01,
                  head_capacity: int = 300, seed: int = 0, joint_attributes: tuple = (),
+                 counted_attributes: tuple = (),
                  m_weak: int | None = None, weak_success: float = 0.5,
                  strategies: PlannerStrategies | None = None):
         if not 0.0 <= eval_fraction <= 1.0:
@@ -115,11 +118,17 @@ class RMaxPlanner:
         for group in self.joint:
             if any(not 0 <= i < num_attributes for i in group):
                 raise ValueError(f"RMaxPlanner: joint attribute group {group} outside 0..{num_attributes - 1}")
+        counters = tuple(sorted(int(i) for i in counted_attributes))
+        located = {i for group in self.joint for i in group}
+        if any(not 0 <= i < num_attributes or i in located for i in counters):
+            raise ValueError(f"RMaxPlanner: counted attributes {list(counters)} must be indices in "
+                             f"0..{num_attributes - 1} outside the joint groups {[list(g) for g in self.joint]}")
+        self.config["counted_attributes"] = list(counters)
         strategies = PlannerStrategies() if strategies is None else strategies
         self.config.update(strategies.names())
-        self.strategies = strategies.bind(num_attributes, self.joint)
+        self.strategies = strategies.bind(num_attributes, self.joint, counters)
         self.predicted_states = 0  # states added by prediction (unseen_states=predicted)
-        self.model = FactoredModel(num_attributes, num_predicates, success_window)
+        self.model = FactoredModel(num_attributes, num_predicates, success_window, self.strategies.diffs)
         self.vi = ValueIteration(gamma, rmax, m, n_explore, vi_tol, vi_max_iters, m_weak, weak_success,
                                  strategies=self.strategies)
         self.eval_fraction, self.min_epsilon = float(eval_fraction), float(min_epsilon)
@@ -226,7 +235,7 @@ class RMaxPlanner:
         if option == EXPLORE:
             goal, eps, ev = np.full_like(start, -1), 1.0, False
         else:
-            goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
+            goal = np.asarray(self.model.goal_of(s, option), np.int64)
             ev = evaluate or bool(self.rng.random() < self.eval_fraction)
             eps = self.min_epsilon if ev else self.epsilon_of(option)
         return OptionChoice(option, head_of(option), s, start, preds, goal, eps, ev)
@@ -240,7 +249,7 @@ class RMaxPlanner:
             return OptionChoice(EXPLORE, EXPLORE_HEAD, s, start, preds, np.full_like(start, -1), 1.0, False)
         if option not in self.model.applicable_options(s):
             raise ValueError(f"RMaxPlanner.choice_for: option {option} does not apply at state {tuple(start)}")
-        goal = np.asarray(apply_diff(start, self.model.option_diff[option]), np.int64)
+        goal = np.asarray(self.model.goal_of(s, option), np.int64)
         eps = self.min_epsilon if evaluation else self.epsilon_of(option)
         return OptionChoice(option, head_of(option), s, start, preds, goal, eps, bool(evaluation))
 
@@ -339,7 +348,7 @@ class RMaxPlanner:
                     f"RMaxPlanner.load_state_dict: checkpoint has {key}={sd['config'][key]}, "
                     f"this planner {self.config[key]}"
                 )
-        self.model = FactoredModel.from_state_dict(sd["model"])
+        self.model = FactoredModel.from_state_dict(sd["model"], self.strategies.diffs)
         self.vi.reset()
         self.rng.bit_generator.state = sd["rng"]
         self.option_runs = sd["option_runs"]

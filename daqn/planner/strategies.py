@@ -1,6 +1,6 @@
 """The planner's research variants as strategy objects; a preset picks each one by name.
 
-The paper answers five questions one way; on Toy MR the project's recipe (``agent=daqn``)
+The paper answers six questions one way; on Toy MR the project's recipe (``agent=daqn``)
 answers them another (docs/results.md, "The planner of `agent=daqn`, measured with perfect
 skills"). Each answer is one class here, so the planner and value iteration call a strategy
 instead of testing a switch:
@@ -14,6 +14,8 @@ config key         paper (``agent=daqn_paper``)  other
 ``unseen_states``  ``stay``: worth no move       ``predicted``: the state joins the model
 ``eval_options``   ``known`` (m tries)           ``tried``: every option tried, as the original code
 ``weak_options``   ``write_off`` after m_weak    ``retry``: more tries after a rest
+``option_diffs``   ``absolute``: values          ``counted``: a counter (keys held) changes by an
+                                                 amount (:mod:`daqn.planner.diffs`)
 =================  ===========================  ====================================================
 
 :meth:`PlannerStrategies.named` builds them from those names (``agent.planner.<key>``), and
@@ -32,8 +34,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from daqn.errors import choose
+from daqn.planner.diffs import AbsoluteDiffs, CountedDiffs
 from daqn.planner.explore_scope import explore_groups
-from daqn.planner.model import UNDISCOVERED, apply_diff
+from daqn.planner.model import UNDISCOVERED
 
 STRANDED_VALUE = 0.01  # a state whose best option is worth less than this share of R-Max may be stranded
 
@@ -221,7 +224,7 @@ class PredictedStates(StayUnseen):
             count, term = m.outcome_count.view()[e_out], m.outcome_terminal.view()[e_out]
             live = ((a["entry_next"] == UNDISCOVERED) & known[a["entry_option"]] & (count > term)
                     & m.alive.view()[a["pair_state"][e_pair]]) if len(e_pair) else np.zeros(0, bool)
-            new = {apply_diff(m.state_attrs[m.pair_state[e_pair[e]]], m.outcome_diff[e_out[e]])
+            new = {m.diffs.apply(m.state_attrs[m.pair_state[e_pair[e]]], m.outcome_diff[e_out[e]])
                    for e in np.flatnonzero(live)}
             for target in new:
                 planner.observe_state(target, self.predicates(np.asarray(target, np.int64)))
@@ -361,6 +364,7 @@ STRATEGIES = {
     "unseen_states": {c.name: c for c in (StayUnseen, PredictedStates)},
     "eval_options": {c.name: c for c in (KnownOptions, TriedOptions)},
     "weak_options": {c.name: c for c in (WriteOffWeak, RetryWeak)},
+    "option_diffs": {c.name: c for c in (AbsoluteDiffs, CountedDiffs)},
 }
 
 
@@ -370,37 +374,41 @@ def _strategy_class(key: str, name: str):
 
 @dataclass
 class PlannerStrategies:
-    """The five strategies of one planner (the defaults are the paper's)."""
+    """The six strategies of one planner (the defaults are the paper's)."""
 
     budgets: ExploreBudgets = field(default_factory=ExploreBudgets)
     outcomes: PooledOutcomes = field(default_factory=PooledOutcomes)
     unseen: StayUnseen = field(default_factory=StayUnseen)
     evaluation: KnownOptions = field(default_factory=KnownOptions)
     weak: WriteOffWeak = field(default_factory=WriteOffWeak)
+    diffs: AbsoluteDiffs = field(default_factory=AbsoluteDiffs)
 
     @classmethod
     def named(cls, explore_scope: str = "state", outcomes: str = "pooled", unseen_states: str = "stay",
-              eval_options: str = "known", weak_options: str = "write_off", predicates=None) -> "PlannerStrategies":
+              eval_options: str = "known", weak_options: str = "write_off", option_diffs: str = "absolute",
+              predicates=None) -> "PlannerStrategies":
         """The strategies of the config names; ``predicates`` for ``unseen_states=predicted``."""
         unseen = _strategy_class("unseen_states", unseen_states)
         return cls(budgets=_strategy_class("explore_scope", explore_scope)(),
                    outcomes=_strategy_class("outcomes", outcomes)(),
                    unseen=unseen(predicates) if unseen is PredictedStates else unseen(),
                    evaluation=_strategy_class("eval_options", eval_options)(),
-                   weak=_strategy_class("weak_options", weak_options)())
+                   weak=_strategy_class("weak_options", weak_options)(),
+                   diffs=_strategy_class("option_diffs", option_diffs)())
 
     def names(self) -> dict:
         """The config names of these strategies (a checkpoint's planner config)."""
         return {"explore_scope": self.budgets.name, "outcomes": self.outcomes.name,
                 "unseen_states": self.unseen.name, "eval_options": self.evaluation.name,
-                "weak_options": self.weak.name}
+                "weak_options": self.weak.name, "option_diffs": self.diffs.name}
 
-    def bind(self, num_attributes: int, joint: tuple) -> "PlannerStrategies":
-        """These strategies for one planner of an abstraction (the shared budgets' location;
-        strategies with caches are copied, so two planners never share one)."""
+    def bind(self, num_attributes: int, joint: tuple, counters: tuple = ()) -> "PlannerStrategies":
+        """These strategies for one planner of an abstraction (the shared budgets' location, the
+        counter attributes; strategies with caches are copied, so two planners never share one)."""
         unseen = copy.copy(self.unseen)
         unseen.reset()
-        return replace(self, budgets=self.budgets.bind(num_attributes, joint), unseen=unseen, weak=self.weak.copy())
+        return replace(self, budgets=self.budgets.bind(num_attributes, joint), unseen=unseen, weak=self.weak.copy(),
+                       diffs=self.diffs.bind(counters))
 
     def reset(self) -> None:
         """Forget every strategy's caches (a checkpoint was loaded)."""
