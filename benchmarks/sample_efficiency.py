@@ -90,6 +90,10 @@ RECIPE_CANDIDATES = {
     # at 1.55M frames instead of 2.13M); measured 2026-12-25 and not kept: the testbed's 24 rooms on
     # 1 of 3 seeds against 2 of 3, the learned L0's 22 / 21 rooms at 2M (docs/results.md, Candidates)
     "l1_gamma_0_95": "agent.planner.gamma=0.95",
+    # the last rooms lie behind two doors in a row: "open the door" learnt holding one key applies
+    # holding two (daqn/planner/diffs.py); testbed, skill epsilon 0.1, seed 2: 24 rooms at 2.08M
+    # where the recipe stops at 21
+    "counted_diffs": "agent.planner.option_diffs=counted",
 }
 
 
