@@ -91,8 +91,8 @@ RECIPE_CANDIDATES = {
     # 1 of 3 seeds against 2 of 3, the learned L0's 22 / 21 rooms at 2M (docs/results.md, Candidates)
     "l1_gamma_0_95": "agent.planner.gamma=0.95",
     # the last rooms lie behind two doors in a row: "open the door" learnt holding one key applies
-    # holding two (daqn/planner/diffs.py); testbed, skill epsilon 0.1, seed 2: 24 rooms at 2.08M
-    # where the recipe stops at 21
+    # holding two (daqn/planner/diffs.py); testbed: 3-26% faster where both arms find the 24 rooms,
+    # each arm missing one seed of its own at the west exit of room (4,2) (docs/results.md)
     "counted_diffs": "agent.planner.option_diffs=counted",
 }
 
