@@ -293,3 +293,13 @@ def test_predicted_states_join_the_model_through_known_options_only():
     assert predicted.stats()["predicted_states"] == 1
     with pytest.raises(Exception, match="unseen_states='guess' is unknown"):
         PlannerStrategies.named(unseen_states="guess")
+
+
+def test_a_counted_attribute_groups_as_none_or_some():
+    attrs = np.array([STATES[n] for n in NAMES] + [(1, 0, 2, 1, 0), (1, 0, 0, 1, 0)])
+    two, none, one = len(NAMES), len(NAMES) + 1, NAMES.index("door_left")
+    pairs = [(NAMES.index("at_key"), NAMES.index("got_key")), (one, NAMES.index("door_opened"))]
+    for counted, two_is_one in (((), False), ((2,), True)):
+        g = explore_groups(attrs, np.zeros((len(attrs), 1), bool), pairs, LOCATION, counted)
+        assert (g[two] == g[one]) == two_is_one  # at the door holding two keys, or one
+        assert g[none] != g[one]  # holding none stays apart: the door cannot be opened

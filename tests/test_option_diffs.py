@@ -33,6 +33,20 @@ def test_an_option_that_spends_a_key_applies_holding_more_keys_only_when_counted
     assert counted.model.option_diff[door] == ((0, 0, 1), (1, 1, 0), (2, 0, 1))
 
 
+@pytest.mark.parametrize("option_diffs, shared", [("absolute", False), ("counted", True)])
+def test_shared_budgets_see_a_counted_attribute_as_none_or_some(option_diffs, shared):
+    planner = RMaxPlanner(3, 0, m=1, n_explore=5, joint_attributes=[[0]], counted_attributes=[1],
+                          strategies=PlannerStrategies.named(explore_scope="local", option_diffs=option_diffs))
+    at_door_no_key = (0, 0, 0)
+    for state in (AT_DOOR_TWO_KEYS, at_door_no_key):
+        planner.observe_state(state, [])
+    planner.record(planner.choice_for(AT_DOOR_ONE_KEY, [], -1), 0.0, (1, 0, 1), [], terminal=False)
+    index = planner.model.state_index
+    groups = planner.strategies.budgets.groups(planner.model)
+    assert (groups[index[AT_DOOR_TWO_KEYS]] == groups[index[AT_DOOR_ONE_KEY]]) == shared
+    assert groups[index[at_door_no_key]] != groups[index[AT_DOOR_ONE_KEY]]
+
+
 def test_counted_diffs_come_back_from_a_checkpoint_with_their_counters():
     planner = door_planner("counted")
     clone = RMaxPlanner.from_config(planner.state_dict()["config"])

@@ -12,7 +12,8 @@ known (holding one key) since 1.56M on seed 0 (docs/results.md, Toy MR).
 as an amount: ``(keys_held, 1, 0)`` is "spend one key" and applies holding one or more. A
 counter's triple is kept in one canonical form, ``from`` the least value the change needs,
 so "spend one holding two" (2 -> 1) is the same option as "spend one holding one" (1 -> 0)
-and the two share one L0 head and one set of statistics. :class:`AbsoluteDiffs` is the paper.
+and the two share one L0 head and one set of statistics; shared explore budgets then see a
+counter as none or some (:mod:`daqn.planner.explore_scope`). :class:`AbsoluteDiffs` is the paper.
 
 Example:
     >>> diffs = CountedDiffs().bind(counters=(1,))

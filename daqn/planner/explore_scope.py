@@ -17,13 +17,18 @@ of every other location's groups; everything else that ever changed is kept ever
 until a key has been both picked up and spent somewhere else, holding it makes every state new
 (the paper's behaviour), and after that a location reached with a new number of keys held, or
 with a changed object of its own, still starts a new group.
+
+Under ``option_diffs=counted`` (:mod:`daqn.planner.diffs`) a counter enters the groups as none
+or some: an option then spends one key whatever the count, so an explore run holding two keys
+finds no move that one holding one key cannot (no single move here spends two), and the paper's
+re-exploration of every sector of the map once per key count goes.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
-def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location) -> np.ndarray:
+def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location, counted=()) -> np.ndarray:
     """Group id per state (int64 [S]); states with the same id share one explore budget.
 
     Args:
@@ -31,6 +36,8 @@ def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location) 
         preds: bool [S, M] their predicates.
         transitions: iterable of observed ``(from_state, to_state)`` index pairs.
         location: attribute indices that form the location (room, sector).
+        counted: counter attributes (outside the location) whose changes are amounts: grouped
+            as none or some.
     """
     attrs = np.asarray(attrs, np.int64)
     S, N = attrs.shape
@@ -53,7 +60,10 @@ def explore_groups(attrs: np.ndarray, preds: np.ndarray, transitions, location) 
         most = np.where(changed, n_at[None], 0).max(1)  # [T]
         obj = (n_at > 0) & ~(changed & (most[:, None] <= n_at[None])).any(0)
         relevant = (n_at > 0)[None] & ~(obj[None] & ~at[loc_id])
-    masked = np.where(relevant, attrs[:, other], np.iinfo(np.int64).min)
+    shown = attrs[:, other].copy()
+    some = np.isin(other, np.asarray(counted, np.int64))
+    shown[:, some] = np.minimum(shown[:, some], 1)
+    masked = np.where(relevant, shown, np.iinfo(np.int64).min)
     key = np.concatenate([loc_id[:, None], np.asarray(preds, np.int64).reshape(S, -1), masked], axis=1)
     _, group = np.unique(key, axis=0, return_inverse=True)
     return group.reshape(-1).astype(np.int64)

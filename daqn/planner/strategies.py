@@ -109,7 +109,7 @@ class SharedExploreBudgets(ExploreBudgets):
         key = (id(model), model.num_states, len(model.transitions))
         if key != self._key:
             self._groups = explore_groups(model.attrs_array, model.preds_array, model.transitions.keys(),
-                                          self.location)
+                                          self.location, model.diffs.counters)
             self._key = key
         return self._groups
 
