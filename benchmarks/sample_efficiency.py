@@ -91,8 +91,9 @@ RECIPE_CANDIDATES = {
     # 1 of 3 seeds against 2 of 3, the learned L0's 22 / 21 rooms at 2M (docs/results.md, Candidates)
     "l1_gamma_0_95": "agent.planner.gamma=0.95",
     # the last rooms lie behind two doors in a row: "open the door" learnt holding one key applies
-    # holding two (daqn/planner/diffs.py); testbed: 3-26% faster where both arms find the 24 rooms,
-    # each arm missing one seed of its own at the west exit of room (4,2) (docs/results.md)
+    # holding two, and explore budgets see keys held as none or some (daqn/planner/diffs.py);
+    # testbed, perfect skills: the goal by 615k-683k on seeds 0-4, 24 rooms at 0.63M-0.68M on
+    # seeds 2-4, seeds 0 and 1 never cross to the west rooms (docs/results.md)
     "counted_diffs": "agent.planner.option_diffs=counted",
 }
 
