@@ -80,6 +80,8 @@ RECIPE_COMPONENTS = {
     "eval_over_tried": "agent.planner.eval_options=known",  # evaluation only: training is the same
     # later on 2026-12-22: a weak option written off at m_weak is retried after a rest
     "weak_rests": "agent.planner.weak_options=write_off",
+    # 2026-12-25: counted option differences (the candidate counted_diffs before)
+    "counted_diffs": "agent.planner.option_diffs=absolute",
 }
 
 
@@ -90,11 +92,6 @@ RECIPE_CANDIDATES = {
     # at 1.55M frames instead of 2.13M); measured 2026-12-25 and not kept: the testbed's 24 rooms on
     # 1 of 3 seeds against 2 of 3, the learned L0's 22 / 21 rooms at 2M (docs/results.md, Candidates)
     "l1_gamma_0_95": "agent.planner.gamma=0.95",
-    # the last rooms lie behind two doors in a row: "open the door" learnt holding one key applies
-    # holding two, and explore budgets see keys held as none or some (daqn/planner/diffs.py);
-    # testbed, perfect skills: the goal by 615k-683k on seeds 0-4, 24 rooms at 0.63M-0.68M on
-    # seeds 2-4, seeds 0 and 1 never cross to the west rooms (docs/results.md)
-    "counted_diffs": "agent.planner.option_diffs=counted",
 }
 
 

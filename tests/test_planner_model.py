@@ -423,11 +423,12 @@ def test_the_presets_planner_strategies_follow_the_env_name():
 
     def strategies(preset, env):
         planner = preset_config(preset, env).agent.planner
-        return planner.unseen_states, planner.outcomes, planner.eval_options, planner.weak_options
+        return planner.unseen_states, planner.outcomes, planner.eval_options, planner.weak_options, planner.option_diffs
 
-    assert strategies("daqn", "toy_mr") == ("predicted", "per_state", "tried", "retry")
-    assert strategies("daqn", "four_rooms") == ("stay", "pooled", "known", "retry")
-    assert strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known", "write_off")
+    assert strategies("daqn", "toy_mr") == ("predicted", "per_state", "tried", "retry", "counted")
+    assert strategies("daqn", "four_rooms") == ("stay", "pooled", "known", "retry", "absolute")
+    assert strategies("daqn", "montezuma") == ("stay", "pooled", "known", "retry", "absolute")
+    assert strategies("daqn_paper", "toy_mr") == ("stay", "pooled", "known", "write_off", "absolute")
 
 
 @pytest.mark.parametrize("key", ["explore_scope", "outcomes", "unseen_states", "eval_options", "weak_options",
