@@ -80,6 +80,11 @@ def _heads(agent):
 STEP = TensorDict({"head": torch.zeros(1, dtype=torch.int64)}, [1])  # what the allocator reads
 
 
+# the paper's option triples: "pick up key 0" holding none and holding one key are two options
+# (counted differences, agent=daqn's on Toy MR, make them one)
+PAPER_DIFFS = ("agent.planner.option_diffs=absolute",)
+
+
 def _key_pickups(agent, train_first=lambda o: None):
     """Option o1 "pick up key 0 holding none" (its head allocated, tried once, then
     ``train_first(o1)``) and, discovered after it, o2 "the same holding one key"."""
@@ -99,7 +104,7 @@ def _key_pickups(agent, train_first=lambda o: None):
 @pytest.mark.parametrize("head_init", ["sibling", "fresh"])
 def test_new_option_head_starts_from_its_siblings_head(head_init):
     torch.manual_seed(0)
-    _, env, _, agent = build_agent("env=toy_mr", f"agent.network.head_init={head_init}")
+    _, env, _, agent = build_agent("env=toy_mr", f"agent.network.head_init={head_init}", *PAPER_DIFFS)
     weight, target, bias = _heads(agent)
 
     def train(o1):  # head o1 + 1 trained "by hand", its target copy synced
@@ -114,7 +119,7 @@ def test_new_option_head_starts_from_its_siblings_head(head_init):
     assert same == (head_init == "sibling")
     assert torch.equal(target[o2 + 1], weight[o1 + 1]) == (head_init == "sibling")  # target copied too
     assert agent.heads.copied == ({o2: o1} if head_init == "sibling" else {})
-    _, env2, _, resumed = build_agent("env=toy_mr", f"agent.network.head_init={head_init}")
+    _, env2, _, resumed = build_agent("env=toy_mr", f"agent.network.head_init={head_init}", *PAPER_DIFFS)
     resumed.load_state_dict(agent.state_dict(replay_max_bytes=0))
     assert resumed.heads.copied == agent.heads.copied  # the record of copies survives a resume
     env.close()
@@ -125,7 +130,7 @@ def test_evaluation_never_copies_heads():
     """Options found during evaluation are undone afterwards, so its allocator sets up no head;
     the training allocator copies at its next step."""
     torch.manual_seed(0)
-    _, env, eval_env, agent = build_agent("env=toy_mr", "agent.network.head_init=sibling")
+    _, env, eval_env, agent = build_agent("env=toy_mr", "agent.network.head_init=sibling", *PAPER_DIFFS)
     o1, o2 = _key_pickups(agent)
     agent.evaluate(eval_env, frames=50)
     weight = _heads(agent)[0]
