@@ -9,9 +9,9 @@ minutes. Option runs end as daqn-train ends them (the abstract state changes, th
 or 500 steps); explore runs act uniformly at random, options play the oracle's plan.
 
 On the original map, seeds 0-4: all 24 rooms at 1.129M / 1.158M / 0.918M / 1.138M / 0.795M with
-the preset of 2026-12-22 (predicted states, per-state outcomes); the planner
-before needed 1.855M / 2.047M / 1.988M / 1.219M / 1.958M here, and 1.90M / 2.05M on seeds 0 / 1
-through daqn-train with ``agent.l0=oracle`` (the RNG streams differ).
+the preset of 2026-12-22 (predicted states, per-state outcomes; ``planner.option_diffs=absolute``
+since 2026-12-25); the planner before needed 1.855M / 2.047M / 1.988M / 1.219M / 1.958M here,
+and 1.90M / 2.05M on seeds 0 / 1 through daqn-train with ``agent.l0=oracle`` (the RNG streams differ).
 
 Run (the original maps from the authors' repository, see docs/results.md)::
 
@@ -19,9 +19,9 @@ Run (the original maps from the authors' repository, see docs/results.md)::
         --seeds 0,1 planner.n_explore=50
 
 ``--skill-epsilon 0.1`` gives the oracle's training option runs a random action one step in ten,
-a stand-in for a learned L0 (longer runs, failures, deaths): on seed 0 the preset then needs
-2.13M frames for the 24 rooms instead of 1.13M, with 21 rooms at 524k and 22 at 1.40M, the
-stall the learned L0 shows (docs/results.md).
+a stand-in for a learned L0 (longer runs, failures, deaths): on seed 0 the preset of 2026-12-22
+then needs 2.13M frames for the 24 rooms instead of 1.13M, with 21 rooms at 524k and 22 at
+1.40M, the stall the learned L0 shows (docs/results.md).
 
 Prints one JSON line per seed: frames to each number of rooms, to all of them, the rooms never
 reached, explore runs and their frames, renewals, predicted states, episodes, frames/s. ``--eval-every 250000`` also evaluates the planner

@@ -29,8 +29,9 @@ planner:
   eval_options: "${per_env:${env.name}, {toy_mr: tried}, known}"
   # on Toy MR a change of the keys held is an amount ("open the door" learnt holding one key
   # applies holding two) and explore budgets see keys held as none or some: noisy-skills testbed
-  # 24 rooms at 1.13M-1.28M on seeds 0-2 against 2.13M / 2.19M / missed; the learned L0, seed 0,
-  # 24 rooms at 1.95M and evaluation 1.0 at 2.0M (docs/results.md, Candidates)
+  # 24 rooms at 1.13M-1.28M on seeds 0-2 against 2.13M / 2.19M / missed; the learned L0 24 rooms
+  # at 1.835M (seed 1) and, in its first version, 1.95M (seed 0), evaluation 1.0 at 2.0M on both
+  # (docs/results.md, Toy MR)
   option_diffs: "${per_env:${env.name}, {toy_mr: counted}, absolute}"
   m_weak: 300           # an option failing its evaluation runs keeps its R-Max value for 300 tries
   weak_options: retry   # and, still weak, 100 more after a rest of 20k option runs (doubling)
