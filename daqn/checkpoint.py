@@ -154,6 +154,36 @@ def load_run_or_exit(parser, path: str | os.PathLike) -> tuple[Path, Any]:
         parser.error(str(err))
 
 
+class ReplayInCheckpoints:
+    """Whether a periodic checkpoint takes a replay over ``checkpoint.replay_max_bytes``: when
+    writing it costs at most ``share`` of the wall time since the last checkpoint that held it,
+    judged by how long that one took to write (the first time, it is written to learn that).
+
+    Why: a run killed without its last checkpoint (the machine taken back, a power cut) resumes
+    with its L0's data of a few checkpoints ago instead of an empty replay, while the writes
+    stay a bounded share of the run: a grid world's 0.8 GB goes into every checkpoint, an
+    Atari replay of several GB into one every quarter of an hour or so."""
+
+    def __init__(self, share: float):
+        if not 0 <= share < 1:
+            raise UsageError(f"checkpoint.replay_time_share must be in [0, 1), got {share}")
+        self.share = share
+        self.held_at: float | None = None  # when the last checkpoint holding the replay was written
+        self.write_seconds: float | None = None  # and how long it took
+
+    def due(self, now: float) -> bool:
+        if self.share == 0:
+            return False
+        if self.write_seconds is None:
+            return True
+        return self.write_seconds <= self.share * (now - self.held_at)
+
+    def saved(self, now: float, seconds: float, held_replay: bool) -> None:
+        """Record a checkpoint written at ``now`` that took ``seconds``."""
+        if held_replay:
+            self.held_at, self.write_seconds = now, seconds
+
+
 class Checkpointer:
     """``RUN_DIR/checkpoint.pt``, written atomically, and the one before it, ``checkpoint.prev.pt``."""
 

@@ -194,6 +194,10 @@ class CheckpointConfig:
     every_frames: int = 100_000
     # the replay goes into periodic checkpoints up to this size (they must stay quick to write)
     replay_max_bytes: int = 256 * 2**20
+    # ... and over it (up to replay_max_bytes_on_stop) when writing it costs at most this share
+    # of the wall time since the last checkpoint that held it (0: never): a killed run resumes
+    # with its L0's data (daqn.checkpoint.ReplayInCheckpoints)
+    replay_time_share: float = 0.05
     # ... and into the last checkpoint of a stopped or finished run up to this one: a run
     # stopped for the night resumes with its L0's data (1M grid transitions are about 0.8 GB)
     replay_max_bytes_on_stop: int = 4 * 2**30
@@ -255,6 +259,7 @@ DOMAINS = {
     "logger.video_frames": _AT_LEAST_1,
     "checkpoint.every_frames": _AT_LEAST_1, "checkpoint.replay_max_bytes": _AT_LEAST_0,
     "checkpoint.replay_max_bytes_on_stop": _AT_LEAST_0,
+    "checkpoint.replay_time_share": (lambda v: 0 <= v < 1, "a number in [0, 1)"),
     "env.step_cap": _AT_LEAST_1, "env.lives": _AT_LEAST_1, "env.max_steps": _AT_LEAST_1,
     "env.repeat_action_probability": _UNIT, "env.frame_skip": _AT_LEAST_1, "env.noop_max": _AT_LEAST_0,
     "env.frame_stack": _AT_LEAST_1, "env.max_episode_frames": _AT_LEAST_1,

@@ -12,6 +12,7 @@ import math
 import os
 import random
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from daqn.checkpoint import StopRequest, rng_state, set_rng_state
+from daqn.checkpoint import ReplayInCheckpoints, StopRequest, rng_state, set_rng_state
 from daqn.config import register_configs
 from daqn.errors import UsageError
 from daqn.logging import DEFAULT_COLUMNS, RunLogger, write_run_info
@@ -172,7 +173,8 @@ def train(cfg: DictConfig, opened: OpenedRun) -> dict:
         kept = ""
         if "learner" in state["agent"]:
             kept = (" with its replay" if "replay" in state["agent"] else
-                    " without its replay (over checkpoint.replay_max_bytes: the L0 refills it)")
+                    " without its replay (a periodic checkpoint over checkpoint.replay_max_bytes, not due"
+                    " to hold it by checkpoint.replay_time_share: the L0 refills it)")
         print(f"resumed {run_dir} at frame {frames}{kept}")
     elif cfg.resume:  # killed before its first checkpoint and metrics row: start over here
         print(f"resume=true but {run_dir} has no checkpoint yet: starting at frame 0")
@@ -184,14 +186,16 @@ def train(cfg: DictConfig, opened: OpenedRun) -> dict:
     next_graph = next_multiple(frames, cfg.logger.graph_every_frames)
 
     saved = {"frames": None, "whole": False}  # the newest checkpoint's frame and whether it holds the replay
+    replay_keeping = ReplayInCheckpoints(cfg.checkpoint.replay_time_share)
 
     def save_checkpoint(last: bool = False):
         """A checkpoint at ``frames``; the last one of a run is skipped when a periodic one at the
         same frame already holds everything (else ``checkpoint.prev.pt`` would be the same state)."""
         if last and saved["frames"] == frames and saved["whole"]:
             return
+        start = time.monotonic()
         limit = cfg.checkpoint.replay_max_bytes
-        if last:
+        if last or replay_keeping.due(start):
             limit = max(limit, cfg.checkpoint.replay_max_bytes_on_stop)
         agent_state = agent.state_dict(replay_max_bytes=limit)
         ckpt.save({
@@ -199,7 +203,9 @@ def train(cfg: DictConfig, opened: OpenedRun) -> dict:
             "tracker": tracker.state_dict(), "rng": rng_state(),
             "config": OmegaConf.to_container(cfg, resolve=True),
         })
-        saved.update(frames=frames, whole="learner" not in agent_state or "replay" in agent_state)
+        held = "replay" in agent_state
+        replay_keeping.saved(time.monotonic(), time.monotonic() - start, held_replay=held)
+        saved.update(frames=frames, whole="learner" not in agent_state or held)
 
     collector = agent.make_collector(
         env, frames_per_batch=cfg.collector.frames_per_batch,

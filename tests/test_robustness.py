@@ -23,10 +23,11 @@ def test_local_launchers_run_each_job_in_its_own_directory(tmp_path, launcher):
     assert runs == ["0-four_rooms-daqn-seed0", "1-four_rooms-daqn-seed1"]
 
 
-def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
+def test_sigkill_then_resume_continues_from_the_last_checkpoint_with_its_replay(tmp_path):
     run_dir = tmp_path / "killed"
-    overrides = [*QUICK, "total_frames=4000", "checkpoint.every_frames=1000",
-                 "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
+    # the replay is over replay_max_bytes: the periodic checkpoints take it by the time-share rule
+    overrides = [*QUICK, "total_frames=4000", "checkpoint.every_frames=1000", "checkpoint.replay_max_bytes=0",
+                 "checkpoint.replay_time_share=0.9", "agent.learner.learning_starts=500", f"hydra.run.dir={run_dir}"]
     proc = subprocess.Popen(train_cmd(*overrides), cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     ckpt = run_dir / "checkpoint.pt"
@@ -41,7 +42,7 @@ def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path):
     saved = torch.load(ckpt, weights_only=False)["frames"]  # a whole file, never a torn one
     assert 1000 <= saved < 4000
     out = daqn_train(*overrides, "resume=true")
-    assert f"resumed {run_dir} at frame {saved}" in out.stdout
+    assert f"resumed {run_dir} at frame {saved} with its replay" in out.stdout
     frames = [int(r["frames"]) for r in read_metrics(run_dir)]
     assert frames == sorted(set(frames)), frames  # exactly one row per logged frame count
     assert frames[-1] >= 4000

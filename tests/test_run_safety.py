@@ -16,8 +16,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cli import ENV, REPO, read_metrics, train_cmd  # noqa: E402
 
 from benchmarks.faults import snapshot  # noqa: E402 - every file's digest: what 'byte-identical' compares
-from daqn.checkpoint import CheckpointCorruptError, Checkpointer, load, save_atomic, verify  # noqa: E402
+from daqn.checkpoint import (CheckpointCorruptError, Checkpointer, ReplayInCheckpoints, load,  # noqa: E402
+                             save_atomic, verify)
 from daqn.config import ConfigError, validate  # noqa: E402
+from daqn.errors import UsageError  # noqa: E402
 from daqn.run_dir import RunDirError, open_run  # noqa: E402
 from daqn.train import CONF_DIR, run  # noqa: E402
 
@@ -129,9 +131,25 @@ def test_checksums_tell_damaged_from_old_unchecked_files(tmp_path):
         load(tmp_path / "cut.pt")
 
 
+def test_a_big_replay_goes_into_periodic_checkpoints_at_a_bounded_share_of_the_time():
+    keep = ReplayInCheckpoints(share=0.05)
+    assert keep.due(now=0.0)  # no write measured yet: the first one measures it
+    keep.saved(now=10.0, seconds=2.0, held_replay=True)
+    assert not keep.due(now=49.0)  # 2 s of writing in 39 s would be over 5 %
+    keep.saved(now=49.5, seconds=0.1, held_replay=False)  # a checkpoint without it changes nothing
+    assert keep.due(now=50.0)
+    keep.saved(now=60.0, seconds=4.0, held_replay=True)  # the replay grew: its last write rules
+    assert not keep.due(now=100.0) and keep.due(now=140.0)
+    never = ReplayInCheckpoints(share=0)
+    assert not never.due(now=0.0)
+    with pytest.raises(UsageError, match="replay_time_share"):
+        ReplayInCheckpoints(share=1.0)
+
+
 @pytest.mark.parametrize("override", [
     "total_frames=-100", "collector.num_envs=0", "eval.epsilon=1.5", "agent.learner.batch_size=0",
     "agent.planner.min_epsilon=-0.1", "agent.success_fraction=2", "env.step_cap=0", "checkpoint.every_frames=0",
+    "checkpoint.replay_time_share=1",
 ])
 def test_every_numeric_key_with_a_domain_is_checked_at_start(override):
     key = override.split("=")[0]
