@@ -161,8 +161,8 @@ class ReplayInCheckpoints:
 
     Why: a run killed without its last checkpoint (the machine taken back, a power cut) resumes
     with its L0's data of a few checkpoints ago instead of an empty replay, while the writes
-    stay a bounded share of the run: a grid world's 0.8 GB goes into every checkpoint, an
-    Atari replay of several GB into one every quarter of an hour or so."""
+    stay a bounded share of the run: a grid world's 0.8 GB goes into every checkpoint, 4 GB
+    (``checkpoint.replay_max_bytes_on_stop``) into one about every ten minutes."""
 
     def __init__(self, share: float):
         if not 0 <= share < 1:

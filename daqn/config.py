@@ -194,13 +194,13 @@ class CheckpointConfig:
     every_frames: int = 100_000
     # the replay goes into periodic checkpoints up to this size (they must stay quick to write)
     replay_max_bytes: int = 256 * 2**20
-    # ... and over it (up to replay_max_bytes_on_stop) when writing it costs at most this share
-    # of the wall time since the last checkpoint that held it (0: never): a killed run resumes
-    # with its L0's data (daqn.checkpoint.ReplayInCheckpoints)
-    replay_time_share: float = 0.05
     # ... and into the last checkpoint of a stopped or finished run up to this one: a run
     # stopped for the night resumes with its L0's data (1M grid transitions are about 0.8 GB)
     replay_max_bytes_on_stop: int = 4 * 2**30
+    # periodic checkpoints take a replay over replay_max_bytes (up to replay_max_bytes_on_stop)
+    # when writing it costs at most this share of the wall time since the last checkpoint that
+    # held it (0: never): a killed run resumes with its L0's data (daqn.checkpoint.ReplayInCheckpoints)
+    replay_time_share: float = 0.05
 
 
 @dataclass

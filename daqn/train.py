@@ -203,8 +203,8 @@ def train(cfg: DictConfig, opened: OpenedRun) -> dict:
             "tracker": tracker.state_dict(), "rng": rng_state(),
             "config": OmegaConf.to_container(cfg, resolve=True),
         })
-        held = "replay" in agent_state
-        replay_keeping.saved(time.monotonic(), time.monotonic() - start, held_replay=held)
+        held, end = "replay" in agent_state, time.monotonic()
+        replay_keeping.saved(end, end - start, held_replay=held)
         saved.update(frames=frames, whole="learner" not in agent_state or held)
 
     collector = agent.make_collector(
